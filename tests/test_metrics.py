@@ -385,3 +385,58 @@ def test_invalid_poses_raise():
     bad[1, :3, :3] = 0.0
     with pytest.raises(EliotError, match="estimated pose 1 is singular"):
         m.kitti_sequence_errors(P, bad)
+
+
+def _evo_rpe(G: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """evo's RPE (``metrics.RPE.rpe_base``, ``translation_part`` / ``rotation_angle_deg``),
+    written out with evo's own building blocks: ``lie.se3_inverse`` and
+    ``lie.so3_log_angle`` = scipy ``Rotation.from_matrix(R).as_rotvec()`` norm."""
+    from scipy.spatial.transform import Rotation
+
+    def se3_inverse(T):
+        out = np.eye(4)
+        out[:3, :3] = T[:3, :3].T
+        out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+        return out
+
+    trans, rot = [], []
+    for i in range(len(G) - 1):
+        Q_rel = se3_inverse(G[i]) @ G[i + 1]
+        P_rel = se3_inverse(P[i]) @ P[i + 1]
+        E = se3_inverse(Q_rel) @ P_rel
+        trans.append(np.linalg.norm(E[:3, 3]))
+        rot.append(np.degrees(np.linalg.norm(Rotation.from_matrix(E[:3, :3]).as_rotvec())))
+    return np.array(trans), np.array(rot)
+
+
+def test_rpe_matches_evo_on_perturbed_kitti_text_files(gt, tmp_path, rng):
+    """KITTI ground truth 07 (300 frames, as read from its text file: rotations orthonormal
+    to ~1e-6 only) against an estimate with 0.02 deg / 5 mm of noise a frame, itself
+    written to and read back from a KITTI text file (6 significant digits, like evo's input)."""
+    G = gt["07"][:300]
+    steps = g.relative_motions(G)
+    noise = np.stack([
+        g.make_se3(g.axis_angle_to_matrix(rng.normal(size=3) * np.radians(0.02 / math.sqrt(3))), rng.normal(scale=0.003, size=3))
+        for _ in range(len(steps))
+    ])
+    est = g.accumulate(steps @ noise)
+    write_poses(tmp_path / "est.txt", est)
+    lines = [" ".join(f"{float(v):.6e}" for v in line.split()) for line in (tmp_path / "est.txt").read_text().splitlines()]
+    (tmp_path / "est.txt").write_text("\n".join(lines) + "\n")
+    P = read_poses(tmp_path / "est.txt")
+    trans, rot = _evo_rpe(G, P)
+    r = m.rpe(G, P)
+    np.testing.assert_allclose(r.trans, trans, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(r.rot, rot, rtol=1e-7, atol=1e-10)
+    assert r.rot_rmse == pytest.approx(float(np.sqrt(np.mean(rot**2))), rel=1e-9)
+    # the devkit's acos of the trace of the raw E reads far more (the trace is off by ~1e-6)
+    E = np.linalg.inv(np.linalg.inv(G[:-1]) @ G[1:]) @ (np.linalg.inv(P[:-1]) @ P[1:])
+    raw = np.degrees(g.rotation_angle(E))
+    assert abs(np.sqrt(np.mean(raw**2)) / r.rot_rmse - 1.0) > 0.01
+
+
+def test_so3_log_angle_small_and_large_angles():
+    for angle in (1e-7, 1e-4, 0.3, 3.0):
+        R = g.axis_angle_to_matrix(np.array([0.3, -0.5, 0.81]) / np.linalg.norm([0.3, -0.5, 0.81]) * angle)
+        assert m.so3_log_angle(R) == pytest.approx(angle, rel=1e-9)
+        assert m.so3_log_angle(1.000001 * R) == pytest.approx(angle, rel=1e-9)  # projected first

@@ -54,7 +54,20 @@ ATE and RPE
 patterns", TPAMI 1991): SE(3) (rotation + translation) or Sim(3) (+ scale). :func:`rpe` is
 evo's relative pose error ``E_i = inv(inv(Q_i) Q_{i+d}) inv(P_i) P_{i+d}`` (Q reference,
 P estimate) over frame pairs ``d`` apart, translation in m and rotation angle in degrees
-(Sturm et al., IROS 2012; Grupp, evo).
+(Sturm et al., IROS 2012; Grupp, evo ``metrics.RPE`` with ``translation_part`` and
+``rotation_angle_deg``), computed exactly as evo does:
+
+* every inverse is evo's ``lie.se3_inverse``, ``[R^T | -R^T t]`` (not a general inverse);
+* the angle is evo's ``lie.so3_log_angle``: scipy's ``Rotation.from_matrix`` first projects
+  a rotation block that is not orthonormal (poses read from text files never quite are)
+  onto the nearest rotation (SVD, ``U V^T``), then the angle is that of its quaternion.
+  Here: :func:`~eliot_lo.core.geometry.orthonormalize`, then
+  ``atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2)`` (the same angle, accurate for the tiny
+  frame-to-frame errors where ``acos`` of the trace loses half the digits).
+
+Without the projection, the devkit's ``acos((tr E - 1) / 2)`` on a 300-frame run read 5.5 %
+more rotation error than evo (0.017747 vs 0.016828 deg). ``tests/test_metrics.py`` checks
+the RPE against evo's formula (scipy) on perturbed KITTI ground truth.
 """
 
 from __future__ import annotations
@@ -66,7 +79,7 @@ from enum import Enum
 
 import numpy as np
 
-from eliot_lo.core.geometry import rotation_angle
+from eliot_lo.core.geometry import orthonormalize, rotation_angle
 from eliot_lo.errors import EliotError
 
 __all__ = [
@@ -91,6 +104,7 @@ __all__ = [
     "align_trajectory",
     "ate_rmse",
     "rpe",
+    "so3_log_angle",
 ]
 
 KITTI_LENGTHS: tuple[float, ...] = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
@@ -507,17 +521,36 @@ class RpeResult:
         }
 
 
+def _se3_inverse(T: np.ndarray) -> np.ndarray:
+    """evo's ``lie.se3_inverse``: ``[R^T | -R^T t]`` of ``(..., 4, 4)`` poses."""
+    R_inv = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros(T.shape)
+    out[..., :3, :3] = R_inv
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", R_inv, T[..., :3, 3])
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def so3_log_angle(R: np.ndarray) -> np.ndarray:
+    """Rotation angle (rad) of the nearest rotation to ``R`` ``(..., 3, 3)``: evo's
+    ``lie.so3_log_angle`` (scipy ``Rotation.from_matrix(R).magnitude()``)."""
+    Rn = orthonormalize(np.asarray(R, dtype=np.float64)[..., :3, :3])
+    axis = np.stack([Rn[..., 2, 1] - Rn[..., 1, 2], Rn[..., 0, 2] - Rn[..., 2, 0], Rn[..., 1, 0] - Rn[..., 0, 1]], -1)
+    cos = 0.5 * (Rn[..., 0, 0] + Rn[..., 1, 1] + Rn[..., 2, 2] - 1.0)
+    return np.arctan2(0.5 * np.linalg.norm(axis, axis=-1), cos)
+
+
 def rpe(gt: np.ndarray, est: np.ndarray, delta: int = 1) -> RpeResult:
-    """Frame-to-frame (``delta`` = 1) relative pose error, evo's definition (see module doc)."""
+    """Frame-to-frame (``delta`` = 1) relative pose error, exactly evo's (see module doc)."""
     G, P = _as_pose_pair(gt, est)
     if delta < 1:
         raise EliotError(f"RPE delta must be >= 1, got {delta}")
     if len(G) <= delta:
         return RpeResult(np.zeros(0), np.zeros(0), delta)
-    Q_rel = np.linalg.inv(G[:-delta]) @ G[delta:]
-    P_rel = np.linalg.inv(P[:-delta]) @ P[delta:]
-    E = np.linalg.inv(Q_rel) @ P_rel
-    return RpeResult(np.linalg.norm(E[:, :3, 3], axis=1), np.degrees(rotation_angle(E)), delta)
+    Q_rel = _se3_inverse(G[:-delta]) @ G[delta:]
+    P_rel = _se3_inverse(P[:-delta]) @ P[delta:]
+    E = _se3_inverse(Q_rel) @ P_rel
+    return RpeResult(np.linalg.norm(E[:, :3, 3], axis=1), np.degrees(so3_log_angle(E)), delta)
 
 
 # --------------------------------------------------------------------------- several sequences
