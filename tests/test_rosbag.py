@@ -102,3 +102,48 @@ def test_odometry_on_a_bag(tmp_path, version):
     np.testing.assert_allclose(tum[:, 0], 10 + 0.1 * np.arange(6), atol=1e-6)
     np.testing.assert_allclose(tum[:, 1:4], res.poses[:, :3, 3], atol=1e-9)
     ds.close()
+
+
+@pytest.mark.parametrize(
+    ("make", "reason"),
+    [
+        (lambda p: (p / "a.bag").write_bytes(bytes(range(256)) * 12), "a.bag: not a ROS 1 bag"),
+        (lambda p: (p / "a.bag").write_bytes(b""), "a.bag: empty file, not a ROS 1 bag"),
+        (lambda p: (p / "a.bag").write_bytes(b"#ROSBAG V2.0\n" + b"\x07" * 300), "a.bag: cannot open bag: "),
+        (lambda p: (p / "a").mkdir() or (p / "a" / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n"),
+         "metadata.yaml: ROS 2 bag description without 'version'"),
+        (lambda p: (p / "a").mkdir() or (p / "a" / "metadata.yaml").write_bytes(b"\xff\xfe\x00 garbage"),
+         "metadata.yaml: not a ROS 2 bag description (not UTF-8 text)"),
+        (lambda p: (p / "a").mkdir() or (p / "a" / "metadata.yaml").write_text("foo: [1\n"),
+         "metadata.yaml:2: invalid YAML"),
+    ],
+)
+def test_garbage_bag_is_one_line_naming_the_file(tmp_path, capsys, make, reason):
+    """Random bytes, an empty or truncated .bag and broken metadata.yaml: one line naming the
+    file, no reader internals (they used to read 'UnicodeDecodeError: ...', 'KeyError('version')')."""
+    from eliot_lo.cli import main
+
+    make(tmp_path)
+    data = tmp_path / "a.bag" if (tmp_path / "a.bag").exists() else tmp_path / "a"
+    rc = main(["odometry", str(data), "-o", str(tmp_path / "out"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and err.startswith("eliot: error: "), err
+    assert reason in err and str(tmp_path) in err, err
+    for internal in ("Error(", "Error:", "Traceback", "codec", "KeyError"):
+        assert internal not in err, err
+    assert not (tmp_path / "out").exists()
+
+
+def test_bag_clouds_without_intensity_warn_once(tmp_path):
+    poses, scans = box_world_scans(3)
+    path = tmp_path / "drive"
+    write_pointcloud2_bag(path, [s[::20] for s in scans], version=2)
+    with RosbagDataset(path) as bag:
+        msg = None
+        for conn, _, raw in bag._reader.messages(connections=bag._connections):
+            msg = bag._reader.deserialize(raw, conn.msgtype)
+            break
+    msg.fields = [f for f in msg.fields if f.name != "intensity"]
+    with pytest.warns(UserWarning, match=r"PointCloud2 on /points in .*: no intensity field \(fields: x, y, z\)"):
+        pts = pointcloud2_to_xyzi(msg, path=path, source=f"PointCloud2 on /points in {path}")
+    assert (pts[:, 3] == 0).all()

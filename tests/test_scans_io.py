@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -54,7 +56,8 @@ def test_pcd_without_intensity_and_ply_big_endian_with_faces(tmp_path):
     (tmp_path / "a.pcd").write_text(
         "FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n1 2 3\n4 5 6\n"
     )
-    np.testing.assert_array_equal(read_pcd(tmp_path / "a.pcd"), [[1, 2, 3, 0], [4, 5, 6, 0]])
+    with pytest.warns(UserWarning, match="no intensity field"):
+        np.testing.assert_array_equal(read_pcd(tmp_path / "a.pcd"), [[1, 2, 3, 0], [4, 5, 6, 0]])
     v = np.array([(1.0, 2.0, 3.0, 7), (4.0, 5.0, 6.0, 9)], dtype=[("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("intensity", ">u1")])
     header = (
         "ply\nformat binary_big_endian 1.0\ncomment test\nelement vertex 2\nproperty double x\nproperty double y\n"
@@ -125,3 +128,37 @@ def test_folder_timestamps_rules(tmp_path, cloud):
         ScanFolder(tmp_path / "empty")
     with pytest.raises(EliotError, match="not found"):
         ScanFolder(tmp_path / "missing")
+
+
+@pytest.mark.parametrize("name", ["scalar_intensity", "scalar_Intensity", "Intensity", "reflectivity"])
+def test_ply_intensity_under_other_common_names(tmp_path, name):
+    """CloudCompare writes the intensity of a PLY as ``scalar_Intensity`` (or
+    ``scalar_intensity``); it used to be read as 0 without a word."""
+    v = np.array([(1.0, 2.0, 3.0, 0.25), (4.0, 5.0, 6.0, 0.75)],
+                 dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), (name, "<f4")])
+    header = (
+        "ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+        f"property float z\nproperty float {name}\nend_header\n"
+    )
+    (tmp_path / "c.ply").write_bytes(header.encode() + v.tobytes())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a known name: no warning
+        np.testing.assert_array_equal(read_ply(tmp_path / "c.ply")[:, 3], [0.25, 0.75])
+
+
+def test_scan_folder_without_intensity_warns_once_naming_fields(tmp_path):
+    for k in range(3):
+        v = np.array([(k, 2.0, 3.0, 5.0)] * 4, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("curvature", "<f4")])
+        header = (
+            "ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+            "property float z\nproperty float curvature\nend_header\n"
+        )
+        (tmp_path / f"{k}.ply").write_bytes(header.encode() + v.tobytes())
+    folder = ScanFolder(tmp_path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")  # Python's own filter: once per message
+        scans = [folder[k] for k in range(3)]
+    assert all((s[:, 3] == 0).all() for s in scans)
+    texts = [str(w.message) for w in caught]
+    assert len(texts) == 1, texts
+    assert f"PLY scans in {tmp_path}: no intensity field (fields: x, y, z, curvature)" in texts[0]

@@ -12,6 +12,10 @@ structured dtype is built from the message's ``fields`` (name, offset, datatype,
 the first of ``intensity``, ``i``, ``reflectance``, ``remission`` present, else 0. Points
 with a non-finite coordinate (organised clouds' "no return") are dropped.
 
+A file or folder that is not a readable bag (random bytes, a truncated file, a broken
+``metadata.yaml``) raises :class:`EliotError` with one line naming it and what is wrong,
+never the reader library's internals (``UnicodeDecodeError``, ``KeyError('version')``).
+
 Timestamps: the message header stamp (s) when set, else the bag's receive time.
 Topic: the given one, or the only PointCloud2 topic of the bag; a bag without PointCloud2
 on the topic raises :class:`EliotError` listing the topics it has.
@@ -22,6 +26,7 @@ KITTI scans in ROS tools, and is what the tests use.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -34,12 +39,17 @@ from eliot_lo.io.scans import structured_to_xyzi
 __all__ = ["POINTCLOUD2", "RosbagDataset", "pointcloud2_to_xyzi", "write_pointcloud2_bag"]
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
 # sensor_msgs/PointField datatype -> numpy type code
 _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-def pointcloud2_to_xyzi(msg: Any, *, path: str | Path | None = None, intensity_scale: float = 1.0) -> np.ndarray:
-    """Decode a (deserialised) ``sensor_msgs/PointCloud2`` -> ``(N, 4)`` float32 x, y, z, intensity."""
+def pointcloud2_to_xyzi(
+    msg: Any, *, path: str | Path | None = None, intensity_scale: float = 1.0, source: str | None = None
+) -> np.ndarray:
+    """Decode a (deserialised) ``sensor_msgs/PointCloud2`` -> ``(N, 4)`` float32 x, y, z, intensity.
+
+    ``source`` names the clouds in the warning about a missing intensity field."""
     order = ">" if msg.is_bigendian else "<"
     names, formats, offsets = [], [], []
     for f in msg.fields:
@@ -76,19 +86,59 @@ def pointcloud2_to_xyzi(msg: Any, *, path: str | Path | None = None, intensity_s
             for r in range(height)
         ]
         arr = np.concatenate(rows) if rows else np.zeros(0, dtype=dt)
-    out = structured_to_xyzi(arr, path, intensity_scale)
+    out = structured_to_xyzi(arr, path, intensity_scale, source=source or f"PointCloud2 in {path or 'a message'}")
     return out[np.isfinite(out[:, :3]).all(axis=1)]  # organised clouds mark missing returns NaN
 
 
 def _bag_paths(path: Path) -> Path:
-    """The path AnyReader wants: a ``.bag`` file or a ROS 2 bag folder."""
+    """The path AnyReader wants: a ``.bag`` file or a ROS 2 bag folder, checked enough that
+    the reader's own failures on garbage never reach the user."""
     if not path.exists():
         raise EliotError("bag not found", path=path)
     if path.is_file() and path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
-        return path.parent
-    if path.is_dir() and not (path / "metadata.yaml").is_file():
-        raise EliotError("not a ROS 2 bag folder (no metadata.yaml)", path=path)
+        path = path.parent
+    if path.is_dir():
+        _check_metadata(path / "metadata.yaml")
+    elif path.suffix == ".bag":
+        with open(path, "rb") as fh:
+            head = fh.read(len(ROS1_MAGIC))
+        if not head:
+            raise EliotError("empty file, not a ROS 1 bag", path=path)
+        if head != ROS1_MAGIC:
+            raise EliotError("not a ROS 1 bag (it does not start with '#ROSBAG V2.0')", path=path)
     return path
+
+
+def _check_metadata(meta: Path) -> None:
+    """A ROS 2 bag folder's ``metadata.yaml`` must be YAML describing a bag."""
+    import yaml
+
+    if not meta.is_file():
+        raise EliotError("not a ROS 2 bag folder (no metadata.yaml)", path=meta.parent)
+    try:
+        data = yaml.safe_load(meta.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise EliotError("not a ROS 2 bag description (not UTF-8 text)", path=meta) from None
+    except yaml.MarkedYAMLError as exc:
+        line = exc.problem_mark.line + 1 if exc.problem_mark is not None else None
+        raise EliotError(f"invalid YAML: {exc.problem}", path=meta, line=line) from None
+    except yaml.YAMLError:
+        raise EliotError("invalid YAML", path=meta) from None
+    info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        raise EliotError("not a ROS 2 bag description (no 'rosbag2_bagfile_information' mapping)", path=meta)
+    missing = [k for k in ("version", "storage_identifier") if k not in info]
+    if missing:
+        raise EliotError(f"ROS 2 bag description without {', '.join(repr(k) for k in missing)}", path=meta)
+
+
+def _reason(exc: BaseException) -> str:
+    """One line about a reader failure, without the library's internals."""
+    text = " ".join(str(exc).split())
+    own = type(exc).__module__.startswith("rosbags")
+    if not own or not text or re.search(r"\b\w+(Error|Exception)\(", text):
+        return "the file is damaged, truncated or not a ROS bag"
+    return text
 
 
 def _stamp_seconds(msg: Any) -> float | None:
@@ -125,8 +175,9 @@ class RosbagDataset:
         try:
             self._reader = AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
             self._reader.open()
-        except Exception as exc:  # rosbags raises its own reader errors
-            raise EliotError(f"cannot open bag ({type(exc).__name__}: {exc})", path=self.path) from None
+        except Exception as exc:  # rosbags raises its own reader errors, and others on garbage
+            self._reader = None
+            raise EliotError(f"cannot open bag: {_reason(exc)}", path=self.path) from None
         topics = {c.topic: c.msgtype for c in self._reader.connections}
         clouds = sorted(t for t, m in topics.items() if m == POINTCLOUD2)
         listing = ", ".join(f"{t} [{m}]" for t, m in sorted(topics.items())) or "none"
@@ -155,9 +206,11 @@ class RosbagDataset:
         try:
             msg = self._reader.deserialize(raw, conn.msgtype)
         except Exception as exc:
-            raise EliotError(f"message {index} on {self.topic} cannot be decoded ({exc})", path=self.path) from None
+            raise EliotError(f"message {index} on {self.topic} cannot be decoded: {_reason(exc)}", path=self.path) from None
         self._stamps[index] = _stamp_seconds(msg)
-        return pointcloud2_to_xyzi(msg, path=self.path, intensity_scale=self.intensity_scale)
+        return pointcloud2_to_xyzi(
+            msg, path=self.path, intensity_scale=self.intensity_scale, source=f"PointCloud2 on {self.topic} in {self.path}"
+        )
 
     def __getitem__(self, index: int) -> np.ndarray:
         n = len(self)

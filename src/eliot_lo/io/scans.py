@@ -10,10 +10,12 @@ Formats
 * ``.pcd``: the Point Cloud Library format (PCL ``io/pcd_io``), header ``VERSION FIELDS SIZE
   TYPE COUNT WIDTH HEIGHT VIEWPOINT POINTS DATA``; ``DATA ascii`` and ``DATA binary`` are
   read, ``binary_compressed`` (LZF) is refused with a clear error. Fields ``x y z`` are
-  required; the intensity is the first of ``intensity``, ``i``, ``reflectance``,
-  ``remission`` present, else 0.
+  required; the intensity is the first field named like one of :data:`INTENSITY_NAMES`
+  (any case: ``intensity``, ``i``, ``reflectance``, ``remission``, ``reflectivity``,
+  CloudCompare's ``scalar_intensity`` / ``scalar_Intensity``, ...), else 0 with a warning
+  (once per folder) that lists the fields the file has.
 * ``.ply``: Stanford PLY (Turk, 1994), ``ascii``, ``binary_little_endian`` and
-  ``binary_big_endian``; the ``vertex`` element with ``x y z`` and the same intensity aliases.
+  ``binary_big_endian``; the ``vertex`` element with ``x y z`` and the same intensity names.
   List properties (faces) are allowed only after the vertex element.
 
 Timestamps (``timestamps=`` of :class:`ScanFolder`): ``"auto"`` uses ``times.txt`` in the
@@ -29,6 +31,7 @@ Intensities are returned as stored; ``intensity_scale`` multiplies them (e.g. ``
 from __future__ import annotations
 
 import re
+import warnings
 from collections.abc import Iterator
 from functools import cached_property
 from pathlib import Path
@@ -50,7 +53,12 @@ __all__ = [
 ]
 
 SCAN_SUFFIXES = (".bin", ".pcd", ".ply")
-INTENSITY_NAMES = ("intensity", "i", "reflectance", "remission")
+#: field names read as the intensity, in order of preference, compared without case;
+#: ``scalar_*`` is how CloudCompare exports scalar fields (``scalar_Intensity``)
+INTENSITY_NAMES = (
+    "intensity", "i", "reflectance", "remission", "reflectivity", "intensities", "scalar_intensity",
+    "scalar_reflectance", "scalar_remission", "scalar_reflectivity",
+)
 
 _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
               ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
@@ -59,9 +67,20 @@ _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short":
               "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
 
 
-def structured_to_xyzi(arr: np.ndarray, path: str | Path | None, intensity_scale: float = 1.0) -> np.ndarray:
-    """Structured points (fields x, y, z and optionally one of :data:`INTENSITY_NAMES`) ->
-    ``(N, 4)`` float32; intensity is scaled by ``intensity_scale`` (0 when absent)."""
+def intensity_field(names) -> str | None:
+    """The field of ``names`` that holds the intensity (see :data:`INTENSITY_NAMES`), or ``None``."""
+    lower = {str(n).lower(): n for n in reversed(list(names))}  # the first of equal spellings wins
+    return next((lower[k] for k in INTENSITY_NAMES if k in lower), None)
+
+
+def structured_to_xyzi(
+    arr: np.ndarray, path: str | Path | None, intensity_scale: float = 1.0, *, source: str | None = None
+) -> np.ndarray:
+    """Structured points (fields x, y, z and optionally an intensity, :func:`intensity_field`)
+    -> ``(N, 4)`` float32; intensity is scaled by ``intensity_scale``. Without an intensity
+    field it is 0 and a ``UserWarning`` says so, naming ``source`` (default: ``path``'s
+    folder: the text, and so Python's once-per-message filter, is the same for every file of
+    a folder)."""
     names = arr.dtype.names or ()
     missing = [c for c in "xyz" if c not in names]
     if missing:
@@ -69,10 +88,16 @@ def structured_to_xyzi(arr: np.ndarray, path: str | Path | None, intensity_scale
     out = np.zeros((len(arr), 4), dtype=np.float32)
     for j, c in enumerate("xyz"):
         out[:, j] = arr[c]
-    for name in INTENSITY_NAMES:
-        if name in names:
-            out[:, 3] = np.asarray(arr[name], dtype=np.float64) * intensity_scale
-            break
+    name = intensity_field(names)
+    if name is not None:
+        out[:, 3] = np.asarray(arr[name], dtype=np.float64) * intensity_scale
+    else:
+        where = source or (f"{Path(path).suffix.lstrip('.').upper()} scans in {Path(path).parent}" if path else "scan")
+        warnings.warn(
+            f"{where}: no intensity field (fields: {', '.join(names)}); intensity set to 0. "
+            f"Accepted names: {', '.join(INTENSITY_NAMES)}",
+            UserWarning, stacklevel=2,
+        )
     return out
 
 
