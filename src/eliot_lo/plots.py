@@ -10,7 +10,9 @@ state. Each function returns the ``Figure``; with ``path`` it is also saved as P
   in the x-z plane (``plane="xz"``, like the devkit); LiDAR-frame ``T_world_lidar`` in x-y.
 * :func:`plot_error_curves` is ``plotErrorPlots``: translation error [%] and rotation error
   [deg/100 m] versus path length [m] and versus speed [km/h] (the devkit's x-axis unit for
-  speed; its rotation axis is deg/m, here the paper's deg/100 m).
+  speed; its rotation axis is deg/m, here the paper's deg/100 m). Every panel starts at 0 on
+  both axes, ends one bin (100 m, 2 m/s) after the last point and 15 % above the highest,
+  so no curve runs along the frame and a single bin is not drawn on a 10 m wide axis.
 """
 
 from __future__ import annotations
@@ -22,13 +24,15 @@ from typing import Literal
 
 import numpy as np
 
-from eliot_lo.core.metrics import SequenceErrors
+from eliot_lo.core.metrics import KITTI_LENGTHS, KITTI_SPEEDS, SequenceErrors
 from eliot_lo.io.kitti import atomic_write_bytes
 
 __all__ = ["plot_trajectory", "plot_error_curves", "save_figure"]
 
 _PLANES = {"xz": (0, 2), "xy": (0, 1), "yz": (1, 2)}
 _GT_STYLE = {"color": "#d62728", "lw": 1.5}
+#: headroom above the highest point of an error panel
+_Y_HEADROOM = 1.15
 _COLORS = ["#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#7f7f7f"]
 
 
@@ -123,19 +127,20 @@ def plot_error_curves(
         axes[0, 1].plot(by_len.x, by_len.r_rel, **style)
         axes[1, 0].plot(by_speed.x * 3.6, by_speed.t_rel, **style)
         axes[1, 1].plot(by_speed.x * 3.6, by_speed.r_rel, **style)
-    for ax, (xl, yl) in zip(
+    length_bin = KITTI_LENGTHS[1] - KITTI_LENGTHS[0]
+    speed_bin = (KITTI_SPEEDS[1] - KITTI_SPEEDS[0]) * 3.6
+    for ax, (xl, yl, x_bin) in zip(
         axes.ravel(),
         [
-            ("Path length [m]", "Translation error [%]"),
-            ("Path length [m]", "Rotation error [deg/100 m]"),
-            ("Speed [km/h]", "Translation error [%]"),
-            ("Speed [km/h]", "Rotation error [deg/100 m]"),
+            ("Path length [m]", "Translation error [%]", length_bin),
+            ("Path length [m]", "Rotation error [deg/100 m]", length_bin),
+            ("Speed [km/h]", "Translation error [%]", speed_bin),
+            ("Speed [km/h]", "Rotation error [deg/100 m]", speed_bin),
         ],
     ):
         ax.set_xlabel(xl)
         ax.set_ylabel(yl)
-        top = ax.get_ylim()[1]
-        ax.set_ylim(0.0, top if top > 0 else 1.0)
+        _error_axis_limits(ax, x_bin)
         ax.grid(True, alpha=0.3)
     if len(named) > 1 or label != "Estimate":
         axes[0, 0].legend(loc="best", fontsize="small")
@@ -144,3 +149,16 @@ def plot_error_curves(
     if path is not None:
         save_figure(fig, path)
     return fig
+
+
+def _error_axis_limits(ax, x_bin: float) -> None:
+    """Both axes from 0; x one bin past the last point, y 15 % above the highest (see the
+    module docs); an empty panel spans two bins and 0..1."""
+    xs = [np.asarray(line.get_xdata(), dtype=float) for line in ax.lines]
+    ys = [np.asarray(line.get_ydata(), dtype=float) for line in ax.lines]
+    x = np.concatenate(xs) if xs else np.zeros(0)
+    y = np.concatenate(ys) if ys else np.zeros(0)
+    x, y = x[np.isfinite(x)], y[np.isfinite(y)]
+    ax.set_xlim(0.0, (float(x.max()) if len(x) else x_bin) + x_bin)
+    top = float(y.max()) if len(y) else 0.0
+    ax.set_ylim(0.0, top * _Y_HEADROOM if top > 0 else 1.0)
