@@ -115,7 +115,8 @@ def test_density_varies_along_the_route():
         assert len(frames) >= 3, kind
         labels = np.concatenate([sim.scan(k).label for k in frames])
         share[kind] = np.mean(labels > TERRAIN)  # not ground
-    assert share["urban"] > 2 * share["open"], share
+    # SemanticKITTI-like town streets (>= 50 % structure), open roads lower but not bare
+    assert share["urban"] >= 0.45 and 0.2 <= share["open"] < share["urban"] - 0.1, share
 
 
 def test_fast_driving_gets_an_open_road():
@@ -138,14 +139,53 @@ def test_sensor_presets():
         assert len(el) == cfg.num_beams and el[0] == pytest.approx(cfg.elevation_max_deg)
     hdl = load_sensor_config("hdl64")
     assert (hdl.num_beams, hdl.elevation_max_deg, hdl.elevation_min_deg, hdl.max_range, hdl.mount_height) == (
-        64, 2.0, -24.8, 120.0, 1.73
+        64, 2.0, -24.33, 120.0, 1.73
     )
+    assert load_sensor_config("hdl64_uniform").elevation_min_deg == -24.8
     assert {16, 32, 128} <= {c.num_beams for c in SENSOR_PRESETS.values()}
     scan = SequenceSimulator(straight(2), sensor="vlp16", azimuth_bins=360).scan(0)
     el = np.rad2deg(np.arctan2(scan.points[:, 2], np.linalg.norm(scan.points[:, :2], axis=1)))
     assert scan.ring.max() <= 15 and el.min() > -15.5 and el.max() < 15.5
     with pytest.raises(EliotError, match="unknown sensor"):
         load_sensor_config("hdl65")
+
+
+def test_hdl64_beam_table_two_blocks_non_uniform():
+    el = np.rad2deg(load_sensor_config("hdl64").elevations())
+    upper, lower = el[:32], el[32:]
+    assert (upper[0], upper[-1], lower[0], lower[-1]) == pytest.approx((2.0, -8.33, -8.83, -24.33))
+    step_u, step_l = -np.diff(upper), -np.diff(lower)
+    assert np.all(step_u > 0) and np.all(step_l > 0)
+    assert step_u.mean() == pytest.approx(1 / 3, abs=0.01) and step_l.mean() == pytest.approx(0.5, abs=0.01)
+    assert step_u.std() > 0.02 and step_l.std() > 0.02  # measured-style, not evenly spaced
+    # the scan's rings follow the table: every point's elevation is its ring's angle
+    scan = SequenceSimulator(straight(2), azimuth_bins=256, seed=0).scan(0)
+    r = np.linalg.norm(scan.points[:, :3], axis=1)
+    measured = np.rad2deg(np.arcsin(scan.points[:, 2] / r))
+    assert np.abs(measured - el[scan.ring]).max() < 0.01
+    with pytest.raises(EliotError, match="decrease"):
+        load_sensor_config("hdl64", elevations_deg=tuple(el[::-1]))
+
+
+def test_per_laser_range_bias_and_noise_fixed_per_sensor_seed():
+    cfg = load_sensor_config("hdl64")
+    bias, sigma = cfg.laser_errors()
+    assert bias.shape == sigma.shape == (64,)
+    assert 0.005 < bias.std() < 0.04 and np.abs(bias).max() < 0.1  # a few cm
+    assert 0.005 < sigma.min() < sigma.max() < 0.04
+    np.testing.assert_array_equal(cfg.laser_errors()[0], bias)  # fixed
+    other = load_sensor_config("hdl64", laser_seed=7).laser_errors()[0]
+    assert not np.allclose(other, bias)
+    # the same rays with and without the biases: every point of a laser is off by its bias
+    T = straight(1)
+    sensor = load_sensor_config("hdl64", azimuth_bins=512, range_noise_std=0.0, dropout=0.0)
+    sim = SequenceSimulator(T, sensor=sensor, seed=0)
+    exact = SequenceSimulator(T, sensor=sensor.model_copy(update={"range_bias_std": 0.0}), seed=0)
+    a, b = sim.scan(0), exact.scan(0)
+    assert np.array_equal(a.ring, b.ring)
+    err = np.linalg.norm(a.points[:, :3], axis=1) - np.linalg.norm(b.points[:, :3], axis=1)
+    for ring in (0, 20, 40, 63):
+        np.testing.assert_allclose(err[a.ring == ring], bias[ring], atol=2e-4)
 
 
 def test_motion_distortion():
@@ -177,7 +217,8 @@ def test_relative_motion_between_frames_equals_the_poses_file(tmp_path):
     """Scan k+1 placed with the poses file lies on the surfaces that scan k's pose sees."""
     T, t = random_drive(30, seed=7)
     T, t = T[10:], t[10:]  # moving by now
-    clean = load_sensor_config("hdl64", azimuth_bins=1024, range_noise_std=0.0, dropout=0.0)
+    clean = load_sensor_config("hdl64", azimuth_bins=1024, range_noise_std=0.0, range_bias_std=0.0,
+                               dropout=0.0)
     simulate_sequence(tmp_path, "00", T, t, sensor=clean, seed=7)
     seq = KittiSequence(tmp_path, "00")
     P = seq.gt_poses  # read back from the camera-frame poses file

@@ -1,8 +1,9 @@
 """Ray-casting backends over a triangle soup: Embree (default) and Open3D (optional).
 
 A backend is built from triangles ``(F, 3, 3)`` float32 and answers
-``cast(origins (R, 3), directions (R, 3)) -> (t (R,), prim (R,), normal (R, 3))`` with
-``t = inf`` and ``prim = -1`` for a miss; ``t`` is in units of the direction's length
+``cast(origins (R, 3), directions (R, 3), max_distance=None) -> (t (R,), prim (R,), normal (R, 3))``
+with ``t = inf`` and ``prim = -1`` for a miss (and for hits beyond ``max_distance``); ``t``
+is in units of the direction's length
 (directions are unit vectors here) and ``normal`` is the unnormalised geometric normal.
 
 * ``embree``: Intel Embree 2 through the ``embreex`` wheel (the binding trimesh's
@@ -25,12 +26,14 @@ class RayCaster:
 
     num_triangles: int = 0
 
-    def cast(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def cast(
+        self, origins: np.ndarray, directions: np.ndarray, max_distance: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
 
 class _EmptyCaster(RayCaster):
-    def cast(self, origins, directions):
+    def cast(self, origins, directions, max_distance=None):
         n = len(origins)
         return np.full(n, np.inf, np.float32), np.full(n, -1, np.int32), np.zeros((n, 3), np.float32)
 
@@ -50,10 +53,13 @@ class EmbreeCaster(RayCaster):
         self._scene = rtcore_scene.EmbreeScene()
         self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(triangles, dtype=np.float32))
 
-    def cast(self, origins, directions):
+    def cast(self, origins, directions, max_distance=None):
+        # a far limit lets Embree skip the geometry beyond it
+        dists = None if max_distance is None else np.full(len(origins), max_distance, np.float32)
         res = self._scene.run(
             np.ascontiguousarray(origins, dtype=np.float32),
             np.ascontiguousarray(directions, dtype=np.float32),
+            dists=dists,
             output=1,
         )
         prim = res["primID"]
@@ -80,12 +86,15 @@ class Open3DCaster(RayCaster):
         self._scene.add_triangles(o3d.core.Tensor(tri), o3d.core.Tensor(idx))
         self._o3d = o3d
 
-    def cast(self, origins, directions):
+    def cast(self, origins, directions, max_distance=None):
         rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
         ans = self._scene.cast_rays(self._o3d.core.Tensor(rays))
         t = ans["t_hit"].numpy()
         prim = ans["primitive_ids"].numpy().astype(np.int64)
         miss = ~np.isfinite(t)
+        if max_distance is not None:
+            miss |= t > max_distance
+            t = np.where(miss, np.float32(np.inf), t)
         prim = np.where(miss, -1, prim).astype(np.int32)
         return t.astype(np.float32), prim, ans["primitive_normals"].numpy()
 

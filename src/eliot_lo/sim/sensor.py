@@ -6,8 +6,9 @@ order, starting and ending behind the vehicle), in the LiDAR frame of the scan.
 
 Return model, per ray (all choices are :class:`~eliot_lo.sim.config.SensorConfig` settings):
 
-* range: the closest hit, plus Gaussian noise ``range_noise_std`` along the ray; lost
-  beyond ``max_range`` or before ``min_range``;
+* range: the closest hit, plus the laser's own constant bias and Gaussian noise along the
+  ray (``SensorConfig.laser_errors``: a few cm, fixed per ``laser_seed``); lost beyond
+  ``max_range`` or before ``min_range``;
 * dropout: lost with probability ``dropout``, and always when the incidence angle exceeds
   ``grazing_limit_deg``;
 * intensity: ``albedo * (a + (1 - a) cos(incidence))`` (``a = intensity_ambient``, a
@@ -42,12 +43,13 @@ __all__ = ["LidarSensor", "Scan", "constant_velocity"]
 class Scan:
     """One simulated scan: ``points (N, 4)`` float32 x, y, z, intensity; ``ring (N,)`` beam
     index (0 = top); ``column (N,)`` azimuth column in firing order; ``label (N,)`` surface
-    class (``world.SURFACE_CLASSES``)."""
+    class (``world.SURFACE_CLASSES``); ``instance (N,)`` the car each point hit (0: none)."""
 
     points: np.ndarray
     ring: np.ndarray
     column: np.ndarray
     label: np.ndarray
+    instance: np.ndarray
 
 
 class LidarSensor:
@@ -67,6 +69,10 @@ class LidarSensor:
         self.column = np.tile(np.arange(len(az), dtype=np.int32), len(el))
         self.time_offsets = config.column_time_offsets()
         self._cos_grazing = np.float32(np.cos(np.deg2rad(config.grazing_limit_deg)))
+        # each laser's own range bias and noise level (fixed by the sensor's laser_seed)
+        bias, sigma = config.laser_errors()
+        self.ray_bias = bias.astype(np.float32)[self.ring]
+        self.ray_noise_std = sigma.astype(np.float32)[self.ring]
 
     @property
     def num_rays(self) -> int:
@@ -109,7 +115,7 @@ class LidarSensor:
         else:
             dirs = _rotate(self.directions32, T[:3, :3].astype(np.float32))
             origins = np.broadcast_to((T[:3, 3] - scene.anchor).astype(np.float32), dirs.shape)
-        t_hit, prim, normal = scene.caster.cast(origins, dirs)
+        t_hit, prim, normal = scene.caster.cast(origins, dirs, cfg.max_range)
         dirs = np.asarray(dirs, dtype=np.float32)
         albedo = np.zeros(len(t_hit), np.float32)
         label = np.zeros(len(t_hit), np.uint8)
@@ -118,17 +124,20 @@ class LidarSensor:
         albedo[hit] = scene.albedo[prim[hit]]
         label[hit] = scene.cls[prim[hit]]
         loss[hit] = scene.loss[prim[hit]]
+        inst = np.zeros(len(t_hit), np.uint16)
+        inst[hit] = scene.inst[prim[hit]]
         if time is not None:
             veh = world.vehicles_at(time, T[:3, 3])
             if veh is not None:
                 caster = make_raycaster((veh[0] - scene.anchor).astype(np.float32), world.backend)
-                t2, p2, n2 = caster.cast(origins, dirs)
+                t2, p2, n2 = caster.cast(origins, dirs, cfg.max_range)
                 closer = t2 < t_hit
                 t_hit = np.where(closer, t2, t_hit)
                 normal = np.where(closer[:, None], n2, normal)
                 albedo[closer] = veh[1][p2[closer]]
                 label[closer] = veh[2][p2[closer]]
                 loss[closer] = veh[3][p2[closer]]
+                inst[closer] = veh[4][p2[closer]]
         # incidence: |cos| between the ray and the geometric normal
         valid = np.flatnonzero(np.isfinite(t_hit) & (t_hit <= cfg.max_range))
         n_v = normal[valid]
@@ -138,7 +147,9 @@ class LidarSensor:
         )
         apparent = albedo[valid] * (cfg.intensity_ambient + (1.0 - cfg.intensity_ambient) * cos_inc)
         # noise is drawn for every ray so a scan's random stream does not depend on the world
-        range_noise = rng.normal(0.0, cfg.range_noise_std, size=self.num_rays).astype(np.float32)
+        range_noise = rng.standard_normal(self.num_rays, dtype=np.float32)
+        range_noise *= self.ray_noise_std
+        range_noise += self.ray_bias
         lost = rng.random(self.num_rays, dtype=np.float32) < cfg.dropout + loss
         intensity_noise = rng.normal(0.0, cfg.intensity_noise_std, size=self.num_rays).astype(np.float32)
         r = t_hit[valid] + range_noise[valid]
@@ -156,7 +167,8 @@ class LidarSensor:
         # the point in the sensor frame of its firing time: direction * range
         points[:, :3] = self.directions32[idx] * r[sel, None]
         points[:, 3] = intensity[sel]
-        return Scan(points=points, ring=self.ring[idx], column=self.column[idx], label=label[idx])
+        return Scan(points=points, ring=self.ring[idx], column=self.column[idx], label=label[idx],
+                    instance=inst[idx])
 
 
 def _rotate(v: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -46,7 +46,6 @@ __all__ = ["SURFACE_CLASSES", "Route", "StreetWorld", "WindowScene"]
 
 ROUTE_STEP = 1.0  # m between route samples
 GROUND_SIGMA = 3.0  # m, smoothing of the route height into the ground
-SIDEWALK_WIDTH = 2.5  # m beyond the road edge
 MAX_OBJECT_REACH = 25.0  # m, the largest distance of a triangle from its instance anchor
 # windows: a return from a facade is lost with this probability (glass passes or mirrors
 # the beam away); car cabins lose half of theirs
@@ -66,8 +65,19 @@ SURFACE_CLASSES: dict[int, tuple[str, float, float]] = {
     10: ("vegetation", 0.30, 0.50),
     11: ("car", 0.05, 0.80),
     12: ("moving_car", 0.05, 0.80),
+    13: ("other_object", 0.15, 0.60),
 }
-ROAD, SIDEWALK, TERRAIN, BUILDING, WALL, FENCE, POLE, SIGN, TRUNK, VEGETATION, CAR, MOVING_CAR = range(1, 13)
+(ROAD, SIDEWALK, TERRAIN, BUILDING, WALL, FENCE, POLE, SIGN, TRUNK, VEGETATION, CAR, MOVING_CAR,
+ OTHER_OBJECT) = range(1, 14)
+GROUND_CLASSES = (ROAD, SIDEWALK, TERRAIN)
+
+# surface class -> SemanticKITTI label id (config/semantic-kitti.yaml); walls are "fence"
+# there (it has no wall class), a moving car is "moving-car"
+SEMANTIC_KITTI_IDS: dict[int, int] = {
+    ROAD: 40, SIDEWALK: 48, TERRAIN: 72, BUILDING: 50, WALL: 51, FENCE: 51, POLE: 80, SIGN: 81,
+    TRUNK: 71, VEGETATION: 70, CAR: 10, MOVING_CAR: 252, OTHER_OBJECT: 99,
+}
+MOVING_INSTANCE0 = 0x8000  # instance ids of moving vehicles start here (parked cars below)
 
 
 # --------------------------------------------------------------------------- templates
@@ -119,12 +129,64 @@ def _sphere_templates(variants: int = 6) -> tuple[tuple[np.ndarray, np.ndarray],
     return tuple(out)
 
 
+@lru_cache(maxsize=1)
+def _leaf_templates(variants: int = 4, leaves: int = 400) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Tree crowns as clouds of scattered leaf clumps: ``leaves`` small triangles (circumradius
+    about 0.12 of the crown radius, random orientation) in the unit ball, denser towards its surface.
+
+    The optical depth through the middle is about 1.5, so part of the rays pass a crown and
+    hit what stands behind it, as through a real tree.
+    """
+    rng = np.random.default_rng(0x1EAF)
+    out = []
+    for _ in range(variants):
+        d = rng.normal(size=(leaves, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        centre = d * (0.9 * rng.random((leaves, 1)) ** 0.3)
+        nrm = rng.normal(size=(leaves, 3))
+        a = np.cross(nrm, rng.normal(size=(leaves, 3)))
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        b = np.cross(nrm / np.linalg.norm(nrm, axis=1, keepdims=True), a)
+        size = rng.uniform(0.085, 0.16, size=(leaves, 1))
+        v = np.stack([centre + size * a,
+                      centre + size * (-0.5 * a + 0.866 * b),
+                      centre + size * (-0.5 * a - 0.866 * b)], axis=1).reshape(-1, 3)
+        out.append((v, np.arange(3 * leaves).reshape(-1, 3)))
+    return tuple(out)
+
+
+def _slat_template(slats: int = 12, cover: float = 0.55) -> tuple[np.ndarray, np.ndarray]:
+    """A slatted fence panel: ``slats`` vertical quads (width ``cover`` of their pitch) and two
+    rails in the plane y = 0, x in [-0.5, 0.5], z in [0, 1]; rays pass between the slats."""
+    quads = []
+    pitch = 1.0 / slats
+    for k in range(slats):
+        x0 = -0.5 + k * pitch + 0.5 * (1 - cover) * pitch
+        quads.append((x0, x0 + cover * pitch, 0.0, 1.0))
+    for z in (0.15, 0.8):
+        quads.append((-0.5, 0.5, z, z + 0.06))
+    v, f = [], []
+    for x0, x1, z0, z1 in quads:
+        i = len(v)
+        v += [[x0, 0.0, z0], [x1, 0.0, z0], [x0, 0.0, z1], [x1, 0.0, z1]]
+        f += [[i, i + 1, i + 2], [i + 1, i + 3, i + 2]]
+    return np.asarray(v, dtype=np.float64), np.asarray(f)
+
+
 def _templates() -> list[tuple[np.ndarray, np.ndarray]]:
-    return [_box_template(), _prism_template(), *_sphere_templates()]
+    return [_box_template(), _prism_template(), *_sphere_templates(), *_leaf_templates(), _slat_template()]
 
 
-TPL_BOX, TPL_PRISM, TPL_SPHERE0 = 0, 1, 2
 NUM_SPHERE_VARIANTS = 6
+NUM_LEAF_VARIANTS = 4
+TPL_BOX, TPL_PRISM, TPL_SPHERE0 = 0, 1, 2
+TPL_LEAVES0 = TPL_SPHERE0 + NUM_SPHERE_VARIANTS
+TPL_SLATS = TPL_LEAVES0 + NUM_LEAF_VARIANTS
+# footprint of each template in the ground plane: "box" (|x|, |y| <= 0.5, outline sampled) or
+# the radius around the centre in units of max(sx, sy) (the jittered spheres reach 1.22)
+_TPL_RADIUS = {TPL_PRISM: 1.0, **{TPL_SPHERE0 + k: 1.25 for k in range(NUM_SPHERE_VARIANTS)},
+               **{TPL_LEAVES0 + k: 1.05 for k in range(NUM_LEAF_VARIANTS)}}
+_BOX_LIKE = (TPL_BOX, TPL_SLATS)
 
 
 # --------------------------------------------------------------------------- route
@@ -222,12 +284,13 @@ class _Builder:
     def __init__(self) -> None:
         self.cols: dict[str, list] = {k: [] for k in (
             "tpl", "sx", "sy", "sz", "yaw", "x", "y", "dz", "albedo", "loss", "cls", "group",
-            "anchor_x", "anchor_y",
+            "anchor_x", "anchor_y", "inst",
         )}
         self.group = 0
 
-    def part(self, tpl, size, yaw, xy, dz, albedo, cls, anchor, loss: float = 0.0) -> None:
+    def part(self, tpl, size, yaw, xy, dz, albedo, cls, anchor, loss: float = 0.0, inst: int = 0) -> None:
         c = self.cols
+        c["inst"].append(inst)
         c["tpl"].append(tpl)
         c["sx"].append(size[0])
         c["sy"].append(size[1])
@@ -247,18 +310,18 @@ class _Builder:
         self.group += 1
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=np.int64 if k in ("tpl", "cls", "group") else np.float64)
+        return {k: np.asarray(v, dtype=np.int64 if k in ("tpl", "cls", "group", "inst") else np.float64)
                 for k, v in self.cols.items()}
 
 
 def _footprint(parts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ground-plane sample points of every part: ``(points (P, 2), margin (P,), part (P,))``.
 
-    Boxes: their outline every <= 1 m (margin 0); prisms and spheres: the centre with the
-    radius as margin.
+    Boxes and fence panels: their outline every <= 1 m (margin 0); prisms, spheres and
+    crowns: the centre with their radius as margin.
     """
     pts, margin, owner = [], [], []
-    box = np.flatnonzero(parts["tpl"] == TPL_BOX)
+    box = np.flatnonzero(np.isin(parts["tpl"], _BOX_LIKE))
     if len(box):
         for idx_chunk in np.array_split(box, max(1, len(box) // 4096)):
             lx = parts["sx"][idx_chunk]
@@ -276,14 +339,30 @@ def _footprint(parts: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np
             pts.append(np.stack([wx, wy], -1).reshape(-1, 2))
             margin.append(np.zeros(wx.size))
             owner.append(np.repeat(idx_chunk, outline.shape[0]))
-    round_ = np.flatnonzero(parts["tpl"] != TPL_BOX)
+    round_ = np.flatnonzero(~np.isin(parts["tpl"], _BOX_LIKE))
     if len(round_):
+        radius = np.array([_TPL_RADIUS[int(t)] for t in parts["tpl"][round_]])
         pts.append(np.stack([parts["x"][round_], parts["y"][round_]], 1))
-        margin.append(np.maximum(parts["sx"][round_], parts["sy"][round_]))
+        margin.append(radius * np.maximum(parts["sx"][round_], parts["sy"][round_]))
         owner.append(round_)
     if not pts:
         return np.zeros((0, 2)), np.zeros(0), np.zeros(0, dtype=np.int64)
     return np.concatenate(pts), np.concatenate(margin), np.concatenate(owner)
+
+
+def _grid_noise(ij: np.ndarray, seed: int) -> np.ndarray:
+    """Roughly standard-normal noise ``(P,)`` that depends only on the integer grid vertex
+    ``ij`` ``(P, 2)`` and ``seed`` (a splitmix64 hash), so that tiles sharing a vertex agree."""
+    with np.errstate(over="ignore"):
+        h = (ij[:, 0].astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+             ^ ij[:, 1].astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+             ^ np.uint64(seed * 0x165667B19E3779F9 % 2**64))
+        h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        h = h ^ (h >> np.uint64(31))
+    mask = np.uint64(0x1FFFFF)
+    u = sum(((h >> np.uint64(21 * k)) & mask).astype(np.float64) for k in range(3)) / float(0x1FFFFF)
+    return (u - 1.5) * 2.0  # sum of three uniforms: mean 0, sigma 1
 
 
 # --------------------------------------------------------------------------- world
@@ -298,6 +377,7 @@ class WindowScene:
     albedo: np.ndarray  # (F,) float32 per triangle
     cls: np.ndarray  # (F,) uint8 per triangle
     loss: np.ndarray  # (F,) float32 probability that a return from the triangle is lost
+    inst: np.ndarray  # (F,) uint16 instance id (cars; 0 for everything else)
 
 
 class StreetWorld:
@@ -316,7 +396,7 @@ class StreetWorld:
         seed: int = 0,
         *,
         backend: str = "embree",
-        tile_cache: int = 512,
+        tile_cache: int = 192,
     ):
         T = np.asarray(T_world_lidar, dtype=np.float64)
         if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) == 0:
@@ -384,15 +464,20 @@ class StreetWorld:
         self.zone_road_hw = np.array([rng.uniform(*cfg.zones[k].road_half_width) for k in names])
         zone_of_sample = np.clip(np.searchsorted(self.zone_bounds, self.route.s, side="right") - 1,
                                  0, len(names) - 1)
-        hw = self.zone_road_hw[zone_of_sample]
-        # blend widths across zone borders over ~20 m
-        kernel = np.ones(21) / 21.0
-        padded = np.concatenate([np.full(10, hw[0]), hw, np.full(10, hw[-1])])
-        self.road_hw = np.convolve(padded, kernel, mode="valid")
+        self.zone_sidewalk = np.array([rng.uniform(*cfg.zones[k].sidewalk_width) for k in names])
+
+        def blend(per_zone: np.ndarray) -> np.ndarray:
+            """Per route sample, blended across zone borders over ~20 m."""
+            v = per_zone[zone_of_sample]
+            padded = np.concatenate([np.full(10, v[0]), v, np.full(10, v[-1])])
+            return np.convolve(padded, np.ones(21) / 21.0, mode="valid")
+
+        self.road_hw = blend(self.zone_road_hw)
+        self.lane_shift = blend(np.array([cfg.zones[k].lane_shift for k in names]))
+        self.sidewalk = blend(self.zone_sidewalk)
         self.zone_of_sample = zone_of_sample
-        self.roughness = np.array([cfg.zones[self.zone_names[z]].terrain_roughness for z in zone_of_sample])
-        self.sidewalk = np.array([0.0 if self.zone_names[z] == "open" else SIDEWALK_WIDTH
-                                  for z in zone_of_sample])
+        self.roughness = np.array([cfg.zones[k].terrain_roughness for k in names])[zone_of_sample]
+        self.verge_noise = np.array([cfg.zones[k].verge_noise for k in names])[zone_of_sample]
 
     def _make_relief(self) -> None:
         rng = self._rng(2)
@@ -413,28 +498,39 @@ class StreetWorld:
         z = np.sum(w * self.route.z[idx], axis=1) / np.sum(w, axis=1)
         near = idx[:, 0]
         dist = d[:, 0]
-        edge = self.road_hw[near] + self.sidewalk[near]
+        # the road is offset to the left of the driven path (the ego drives in the right lane)
+        left = np.einsum("ij,ij->i", xy - self.route.xy[near], self.route.normal[near]) > 0
+        hw = self.road_hw[near] + np.where(left, 1.0, -1.0) * self.lane_shift[near]
+        edge = hw + self.sidewalk[near]
         ramp = np.clip((dist - edge - 3.0) / 15.0, 0.0, 1.0)
         waves = xy[:, :1] * self._relief_k[:, 0] + xy[:, 1:] * self._relief_k[:, 1] + self._relief_phase
         relief = np.sin(waves).sum(axis=1) / np.sqrt(len(self._relief_phase))
         z = z + ramp * self.roughness[near] * relief
+        # grass: per-vertex height noise on the ground grid, from 0.5 m behind the edge
+        cell = self.config.ground_cell
+        grass = np.clip((dist - edge - 0.5) / 1.0, 0.0, 1.0) * self.verge_noise[near]
+        z = z + grass * _grid_noise(np.round(xy / cell).astype(np.int64), self.seed)
         if not with_class:
             return z
-        cls = np.where(dist < self.road_hw[near], ROAD, np.where(dist < edge, SIDEWALK, TERRAIN))
+        cls = np.where(dist < hw, ROAD, np.where(dist < edge, SIDEWALK, TERRAIN))
         return z, cls
 
     def _make_objects(self) -> None:
         b = _Builder()
         route = self.route
+        self._next_instance = 1
         for zi, name in enumerate(self.zone_names):
             zone = self.config.zones[name]
             s0, s1 = self.zone_bounds[zi], min(self.zone_bounds[zi + 1], route.s[-1])
             if s1 <= s0:
                 continue
             for side_i, side in enumerate((-1.0, 1.0)):  # right, left
-                rng = self._rng(10, zi, side_i)
-                self._frontage(b, rng, zone, s0, s1, side)
-                self._street_furniture(b, rng, zone, s0, s1, side)
+                # one random stream per layer, so that retuning one layer keeps the others
+                self._kerb(b, self._rng(10, zi, side_i), zone, s0, s1, side)
+                self._frontage(b, self._rng(11, zi, side_i), zone, s0, s1, side)
+                self._street_furniture(b, self._rng(12, zi, side_i), zone, s0, s1, side)
+                self._vegetation(b, self._rng(13, zi, side_i), zone, s0, s1, side)
+                self._parked_cars(b, self._rng(14, zi, side_i), zone, s0, s1, side)
         parts = b.arrays()
         keep = self._clear_of_corridor(parts)
         parts = {k: v[keep] for k, v in parts.items()}
@@ -470,21 +566,63 @@ class StreetWorld:
         bad_group[parts["group"][bad_part]] = True
         return ~bad_group[parts["group"]]
 
-    def _frame(self, s: float):
+    def _frame(self, s: float, side: float):
+        """Route point, tangent, left normal, the road's half width on ``side`` (-1 right,
+        +1 left) and the heading at arc length ``s``."""
         xy, z, t, n = self.route.at(np.array([s]))
-        hw = float(np.interp(s, self.route.s, self.road_hw))
+        hw = float(np.interp(s, self.route.s, self.road_hw) + side * np.interp(s, self.route.s, self.lane_shift))
         return xy[0], t[0], n[0], hw, float(np.arctan2(t[0, 1], t[0, 0]))
+
+    def _edge(self, s: float, side: float) -> float:
+        """Lateral distance of the back of the sidewalk on ``side`` (the road edge where there is
+        none)."""
+        return self._frame(s, side)[3] + float(np.interp(s, self.route.s, self.sidewalk))
 
     def _albedo(self, rng, cls: int) -> float:
         _, lo, hi = SURFACE_CLASSES[cls]
         return float(rng.uniform(lo, hi))
 
+    def _along(self, s0: float, s1: float, piece: float):
+        """``(a, e, mid)`` pieces of at most ``piece`` metres covering ``[s0, s1]``."""
+        n = max(1, int(np.ceil((s1 - s0) / piece)))
+        for k in range(n):
+            a, e = s0 + k * piece, min(s0 + (k + 1) * piece, s1)
+            if e - a >= 0.3:
+                yield a, e, 0.5 * (a + e)
+
+    def _kerb(self, b: _Builder, rng, zone: ZoneConfig, s0: float, s1: float, side: float) -> None:
+        """The raised sidewalk: slabs ``kerb_height`` above the road, 3 m long, whose road-side
+        face is the kerb."""
+        if zone.kerb_height <= 0:
+            return
+        albedo = self._albedo(rng, SIDEWALK)
+        for a, e, mid in self._along(s0, s1, 3.0):
+            xy, t, n, hw, yaw = self._frame(mid, side)
+            sw = self._edge(mid, side) - hw
+            if sw < 0.5:
+                continue
+            c = xy + side * (hw + 0.5 * sw) * n
+            b.part(TPL_BOX, (e - a + 0.05, sw, zone.kerb_height + 0.25), yaw, c, -0.25,
+                   albedo * rng.uniform(0.95, 1.05), SIDEWALK, c)
+            b.next_object()
+
+    def _boundary_kind(self, rng, zone: ZoneConfig) -> str | None:
+        u = rng.random()
+        for kind, p in (("hedge", zone.hedge_prob), ("fence", zone.fence_prob), ("wall", zone.front_wall_prob)):
+            if u < p:
+                return kind
+            u -= p
+        return None
+
     def _frontage(self, b: _Builder, rng, zone: ZoneConfig, s0: float, s1: float, side: float) -> None:
-        """Buildings with gaps; the unbuilt stretches partly walled, fenced or guard-railed."""
+        """Plots along the road: buildings with gaps; plots fronted by hedges, fences or low
+        walls at the back of the sidewalk; on open roads guard rails along the verge."""
         s = s0 + rng.uniform(0.0, 5.0)
         built_prev = False
+        open_road = zone.building_prob < 0.1
         while s < s1:
-            if rng.random() < zone.building_prob:
+            built = rng.random() < zone.building_prob
+            if built:
                 length = rng.uniform(*zone.building_length)
                 if built_prev:
                     s += rng.uniform(0.3, 3.0)
@@ -492,59 +630,85 @@ class StreetWorld:
                 height = rng.uniform(*zone.building_height)
                 setback = rng.uniform(*zone.building_setback)
                 mid = s + 0.5 * length
-                xy, t, n, hw, yaw = self._frame(mid)
-                lat = side * (hw + setback + 0.5 * depth)
-                c = xy + lat * n
+                xy, t, n, hw, yaw = self._frame(mid, side)
+                c = xy + side * (self._edge(mid, side) + setback + 0.5 * depth) * n
                 b.part(TPL_BOX, (length, depth, height + 1.0), yaw, c, -1.0,
                        self._albedo(rng, BUILDING), BUILDING, c, loss=rng.uniform(*GLASS_LOSS))
                 b.next_object()
-                s += length
-                built_prev = True
             else:
                 length = rng.uniform(*zone.gap_length)
-                if rng.random() < zone.wall_prob:
-                    self._barrier(b, rng, zone, s, min(s + length, s1), side)
-                s += length
-                built_prev = False
+                setback = 10.0
+                if open_road and rng.random() < zone.wall_prob:
+                    self._barrier(b, rng, s, min(s + length, s1), side, "guardrail",
+                                  lateral=rng.uniform(0.3, 1.0), from_edge=False)
+            e = min(s + length, s1)
+            kind = self._boundary_kind(rng, zone) if setback > 1.5 else None
+            if kind is None and not built and not open_road and rng.random() < zone.wall_prob:
+                kind = "wall" if rng.random() < 0.5 else "fence"
+            if kind is not None:
+                lateral = rng.uniform(2.0, 8.0) if open_road else rng.uniform(0.1, 0.5)
+                gate = rng.uniform(1.0, 3.0) if built and rng.random() < 0.6 else 0.0
+                self._barrier(b, rng, s, e - gate, side, kind, lateral=lateral)
+            s += length
+            built_prev = built
 
-    def _barrier(self, b: _Builder, rng, zone: ZoneConfig, s0: float, s1: float, side: float) -> None:
-        """A wall, fence or guard rail along ``[s0, s1]``, in pieces that follow the road."""
-        open_road = zone.building_prob < 0.1
-        kind = "guardrail" if open_road else ("wall" if rng.random() < 0.5 else "fence")
-        offset = rng.uniform(0.3, 1.0) if open_road else rng.uniform(0.5, 2.5)
-        height = {"wall": rng.uniform(1.0, 2.5), "fence": rng.uniform(1.2, 2.0), "guardrail": 0.8}[kind]
-        albedo = self._albedo(rng, WALL if kind == "wall" else FENCE)
-        piece = 5.0
-        n_pieces = max(1, int(np.ceil((s1 - s0) / piece)))
-        for k in range(n_pieces):
-            a = s0 + k * piece
-            e = min(a + piece, s1)
-            if e - a < 0.5:
-                continue
-            xy, t, n, hw, yaw = self._frame(0.5 * (a + e))
-            c = xy + side * (hw + offset) * n
+    def _barrier(self, b: _Builder, rng, s0: float, s1: float, side: float, kind: str, *,
+                 lateral: float, from_edge: bool = True, height: float | None = None,
+                 width: float | None = None) -> None:
+        """A hedge, fence (slatted or solid panels), wall or guard rail along ``[s0, s1]``,
+        ``lateral`` metres behind the sidewalk (``from_edge``) or the road edge, in pieces that
+        follow the road."""
+        h_default = {"wall": rng.uniform(0.6, 2.2), "fence": rng.uniform(1.0, 2.0),
+                     "guardrail": 0.8, "hedge": rng.uniform(0.8, 2.5)}[kind]
+        height = h_default if height is None else height
+        cls = {"wall": WALL, "hedge": VEGETATION}.get(kind, FENCE)
+        albedo = self._albedo(rng, cls)
+        slatted = kind == "fence" and rng.random() < 0.6
+        w_default = rng.uniform(0.6, 1.4)
+        width = w_default if width is None else width
+        for a, e, mid in self._along(s0, s1, 5.0):
+            xy, t, n, hw, yaw = self._frame(mid, side)
+            base = self._edge(mid, side) if from_edge else hw
             L = e - a + 0.05
+            if kind == "hedge":  # overlapping jittered blobs: an irregular, dense hedge
+                n_blob = max(1, int(np.ceil(L / 1.0)))
+                for u in (np.arange(n_blob) + 0.5) / n_blob - 0.5:
+                    lat = base + lateral + 0.5 * width + rng.uniform(-0.1, 0.1)
+                    xy_u, _, n_u, _, yaw_u = self._frame(mid + u * L, side)
+                    c = xy_u + side * lat * n_u
+                    h = height * rng.uniform(0.85, 1.1)
+                    b.part(TPL_SPHERE0 + int(rng.integers(NUM_SPHERE_VARIANTS)),
+                           (rng.uniform(0.7, 0.95), 0.5 * width * rng.uniform(0.9, 1.1), 0.5 * h),
+                           yaw_u + rng.uniform(-0.2, 0.2), c, 0.5 * h - 0.1,
+                           albedo * rng.uniform(0.9, 1.1), VEGETATION, c)
+                b.next_object()
+                continue
+            c = xy + side * (base + lateral) * n
             if kind == "wall":
                 b.part(TPL_BOX, (L, 0.25, height + 0.3), yaw, c, -0.3, albedo, WALL, c)
-            else:
-                cls = FENCE
-                rail_z = (0.45, 0.75) if kind == "guardrail" else (0.3, height - 0.1)
-                rail_h = 0.3 if kind == "guardrail" else 0.06
-                for z in rail_z[: 1 if kind == "guardrail" else 2]:
-                    b.part(TPL_BOX, (L, 0.05, rail_h), yaw, c, z, albedo, cls, c)
-                post_step = 4.0 if kind == "guardrail" else 2.5
-                for u in np.arange(-0.5 * L, 0.5 * L, post_step):
-                    p = c + (u + 0.1) * t
-                    b.part(TPL_BOX, (0.08, 0.08, height + 0.2), yaw, p, -0.2, albedo, cls, c)
+            elif kind == "fence" and not slatted:  # solid panels
+                b.part(TPL_BOX, (L, 0.05, height + 0.1), yaw, c, -0.1, albedo, FENCE, c)
+            elif kind == "fence":  # slatted panels between posts, 2.5 m apart
+                n_panel = max(1, int(round(L / 2.5)))
+                for k in range(n_panel):
+                    p = c + ((k + 0.5) / n_panel - 0.5) * L * t
+                    b.part(TPL_SLATS, (L / n_panel, 0.05, height), yaw, p, 0.0, albedo, FENCE, c)
+                    b.part(TPL_BOX, (0.08, 0.08, height + 0.2), yaw, p - 0.5 * L / n_panel * t,
+                           -0.2, albedo, FENCE, c)
+            else:  # guard rail: a rail on posts
+                b.part(TPL_BOX, (L, 0.05, 0.3), yaw, c, 0.45, albedo, FENCE, c)
+                for u in np.arange(-0.5 * L, 0.5 * L, 4.0):
+                    b.part(TPL_BOX, (0.08, 0.08, 1.0), yaw, c + (u + 0.1) * t, -0.2, albedo, FENCE, c)
             b.next_object()
 
     def _street_furniture(
         self, b: _Builder, rng, zone: ZoneConfig, s0: float, s1: float, side: float
     ) -> None:
-        """Poles (some with a lamp arm), signs, trees, far trees and parked cars."""
+        """Poles (some with a lamp arm), signs, and other objects: bins, benches, cabinets,
+        bollards."""
         length = s1 - s0
         for s in np.sort(rng.uniform(s0, s1, rng.poisson(zone.poles * length / 100.0))):
-            xy, t, n, hw, yaw = self._frame(s)
+            xy, t, n, hw, yaw = self._frame(s, side)
             c = xy + side * (hw + rng.uniform(0.3, 1.0)) * n
             r, h = rng.uniform(0.08, 0.15), rng.uniform(5.0, 9.0)
             al = self._albedo(rng, POLE)
@@ -554,50 +718,144 @@ class StreetWorld:
                 b.part(TPL_BOX, (0.12, arm, 0.12), yaw, c - side * 0.5 * arm * n, h - 0.3, al, POLE, c)
             b.next_object()
         for s in np.sort(rng.uniform(s0, s1, rng.poisson(zone.signs * length / 100.0))):
-            xy, t, n, hw, yaw = self._frame(s)
+            xy, t, n, hw, yaw = self._frame(s, side)
             c = xy + side * (hw + rng.uniform(0.2, 0.8)) * n
             h = rng.uniform(2.0, 2.6)
             b.part(TPL_PRISM, (0.04, 0.04, h + 0.2), 0.0, c, -0.2, self._albedo(rng, POLE), POLE, c)
             w = rng.uniform(0.6, 0.9)
             b.part(TPL_BOX, (0.04, w, w), yaw, c - 0.06 * t, h, self._albedo(rng, SIGN), SIGN, c)
             b.next_object()
-        for rate, lo, hi in ((zone.trees, 0.5, 4.0), (zone.far_trees, 15.0, 60.0)):
+        for s in np.sort(rng.uniform(s0, s1, rng.poisson(zone.furniture * length / 100.0))):
+            xy, t, n, hw, yaw = self._frame(s, side)
+            sw = self._edge(s, side) - hw
+            c = xy + side * (hw + (rng.uniform(0.4, max(sw - 0.4, 0.5)) if sw > 1.0
+                                   else rng.uniform(1.0, 3.0))) * n
+            al = self._albedo(rng, OTHER_OBJECT)
+            kind = rng.integers(4)
+            if kind == 0:  # bin
+                r = rng.uniform(0.25, 0.4)
+                b.part(TPL_PRISM, (r, r, rng.uniform(0.8, 1.2)), 0.0, c, -0.1, al, OTHER_OBJECT, c)
+            elif kind == 1:  # bench: seat and back rest
+                b.part(TPL_BOX, (1.8, 0.5, 0.5), yaw, c, -0.05, al, OTHER_OBJECT, c)
+                b.part(TPL_BOX, (1.8, 0.08, 0.5), yaw, c + side * 0.25 * n, 0.45, al, OTHER_OBJECT, c)
+            elif kind == 2:  # utility cabinet
+                b.part(TPL_BOX, (rng.uniform(0.6, 1.2), 0.45, rng.uniform(1.0, 1.6)), yaw, c, -0.1,
+                       al, OTHER_OBJECT, c)
+            else:  # a row of bollards
+                for u in np.arange(rng.integers(2, 6)) * 1.5:
+                    b.part(TPL_PRISM, (0.08, 0.08, 1.0), 0.0, c + u * t, -0.1, al, OTHER_OBJECT, c)
+            b.next_object()
+
+    def _add_tree(self, b: _Builder, rng, c: np.ndarray, crown: float) -> None:
+        """A trunk and a crown of scattered leaves (``crown`` = its radius)."""
+        trunk_r = rng.uniform(0.1, 0.18) * np.sqrt(crown)
+        trunk_h = rng.uniform(0.8, 2.0) * np.sqrt(crown / 2.0)  # low crowns: the HDL-64E looks 2 deg up at most
+        b.part(TPL_PRISM, (trunk_r, trunk_r, trunk_h + 0.6 * crown + 0.2), 0.0, c, -0.2,
+               self._albedo(rng, TRUNK), TRUNK, c)
+        b.part(TPL_LEAVES0 + int(rng.integers(NUM_LEAF_VARIANTS)),
+               (crown, crown * rng.uniform(0.85, 1.0), crown * rng.uniform(0.8, 1.2)),
+               rng.uniform(0, 2 * np.pi), c, trunk_h + crown * 0.85, self._albedo(rng, VEGETATION),
+               VEGETATION, c)
+        b.next_object()
+
+    def _add_bush(self, b: _Builder, rng, c: np.ndarray, yaw: float) -> None:
+        """One to three jittered blobs, 0.5-2 m high."""
+        for _ in range(int(rng.integers(1, 3))):
+            r = rng.uniform(0.4, 1.1)
+            h = r * rng.uniform(0.8, 1.6)
+            p = c + rng.uniform(-0.8, 0.8, 2)
+            b.part(TPL_SPHERE0 + int(rng.integers(NUM_SPHERE_VARIANTS)),
+                   (r * rng.uniform(1.0, 1.5), r, 0.5 * h), yaw + rng.uniform(-1, 1), p, 0.4 * h,
+                   self._albedo(rng, VEGETATION), VEGETATION, c)
+        b.next_object()
+
+    def _vegetation(self, b: _Builder, rng, zone: ZoneConfig, s0: float, s1: float, side: float) -> None:
+        """Street trees, garden trees, bushes, far trees and (open roads) belts of trees and
+        bushes along the verge."""
+        length = s1 - s0
+        for s in np.sort(rng.uniform(s0, s1, rng.poisson(zone.trees * length / 100.0))):
+            xy, t, n, hw, yaw = self._frame(s, side)
+            sw = self._edge(s, side) - hw
+            crown = rng.uniform(1.5, 3.2)
+            # in the sidewalk near the kerb, or on the verge of a road without one
+            lat = hw + (rng.uniform(0.5, 1.2) if sw > 1.0 else rng.uniform(1.0, 4.0) + crown)
+            lat = max(lat, self.config.corridor_half_width + 1.05 * crown + 0.2)
+            self._add_tree(b, rng, xy + side * lat * n, crown)
+        for rate, lo, hi in ((zone.garden_trees, 1.5, 10.0), (zone.far_trees, 15.0, 60.0)):
             for s in np.sort(rng.uniform(s0, s1, rng.poisson(rate * length / 100.0))):
-                xy, t, n, hw, yaw = self._frame(s)
-                crown = rng.uniform(1.5, 3.5)
-                c = xy + side * (hw + crown * 0.5 + rng.uniform(lo, hi)) * n
-                trunk_r, trunk_h = rng.uniform(0.12, 0.3), rng.uniform(1.8, 3.5)
-                b.part(TPL_PRISM, (trunk_r, trunk_r, trunk_h + 0.6 * crown + 0.2), 0.0, c, -0.2,
-                       self._albedo(rng, TRUNK), TRUNK, c)
-                b.part(TPL_SPHERE0 + int(rng.integers(NUM_SPHERE_VARIANTS)),
-                       (crown, crown, crown * rng.uniform(0.8, 1.1)), rng.uniform(0, 2 * np.pi), c,
-                       trunk_h + crown * 0.9, self._albedo(rng, VEGETATION), VEGETATION, c)
-                b.next_object()
+                xy, t, n, hw, yaw = self._frame(s, side)
+                crown = rng.uniform(1.5, 4.0)
+                self._add_tree(b, rng, xy + side * (self._edge(s, side) + crown + rng.uniform(lo, hi)) * n, crown)
+        for s in np.sort(rng.uniform(s0, s1, rng.poisson(zone.bushes * length / 100.0))):
+            xy, t, n, hw, yaw = self._frame(s, side)
+            # half in the sidewalk's green strip at the kerb, half in the gardens behind it
+            lat = hw + rng.uniform(0.6, 1.0) if rng.random() < 0.6 else self._edge(s, side) + rng.uniform(0.8, 5.0)
+            self._add_bush(b, rng, xy + side * max(lat, self.config.corridor_half_width + 1.6) * n, yaw)
+        if zone.kerb_hedges > 0:  # low hedges in the green strip at the kerb, 5-25 m long
+            s = s0 + rng.uniform(0.0, 10.0)
+            while s < s1:
+                stretch = rng.uniform(5.0, 25.0)
+                if rng.random() < zone.kerb_hedges:
+                    hw = self._frame(s, side)[3]
+                    lat = max(0.4, self.config.corridor_half_width + 0.1 - hw)
+                    self._barrier(b, rng, s, min(s + stretch, s1), side, "hedge", lateral=lat,
+                                  from_edge=False, height=rng.uniform(0.5, 1.2), width=rng.uniform(0.5, 0.9))
+                s += stretch + rng.uniform(2.0, 10.0)
+        if zone.tree_belt > 0:  # stretches of 30-150 m lined by dense trees and undergrowth
+            s = s0 + rng.uniform(0.0, 20.0)
+            while s < s1:
+                stretch = rng.uniform(30.0, 150.0)
+                if rng.random() < zone.tree_belt:
+                    offset = rng.uniform(*zone.belt_offset)
+                    u = s
+                    while u < min(s + stretch, s1):
+                        xy, t, n, hw, yaw = self._frame(u, side)
+                        crown = rng.uniform(2.0, 4.0)
+                        lat = self._edge(u, side) + offset + crown + rng.uniform(0.0, 4.0)
+                        self._add_tree(b, rng, xy + side * lat * n, crown)
+                        if rng.random() < 0.7:
+                            self._add_bush(b, rng, xy + side * (lat - crown * rng.uniform(0.3, 1.0)) * n, yaw)
+                        u += rng.uniform(2.5, 6.0)
+                s += stretch
+
+    def _parked_cars(self, b: _Builder, rng, zone: ZoneConfig, s0: float, s1: float, side: float) -> None:
+        """Rows of cars at the kerb (both sides), and some in driveways behind the sidewalk."""
         if zone.parked_cars > 0:
             spacing = 100.0 / zone.parked_cars
             s = s0 + rng.uniform(0.0, spacing)
             while s < s1:
-                xy, t, n, hw, yaw = self._frame(s)
-                lat = hw - 1.1 if side < 0 else max(hw - 1.1, self.config.oncoming_lane_offset + 2.1)
+                xy, t, n, hw, yaw = self._frame(s, side)
+                # at the kerb (half on the sidewalk where the road is narrow), clear of the corridor
+                lat = max(hw - 1.1, self.config.corridor_half_width + 1.05)
+                if side > 0:  # and clear of oncoming traffic
+                    lat = max(lat, self.config.oncoming_lane_offset + 2.1)
                 self._car(b, rng, xy + side * lat * n, yaw + (np.pi if rng.random() < 0.1 else 0.0), CAR)
-                b.next_object()
                 # parked cars come in rows: short gaps mostly, long ones sometimes
-                s += rng.uniform(4.5, 6.5) if rng.random() < 0.6 else rng.exponential(spacing * 2)
+                s += rng.uniform(4.8, 6.5) if rng.random() < 0.75 else rng.exponential(spacing * 2)
+        for s in np.sort(rng.uniform(s0, s1, rng.poisson(zone.driveway_cars * (s1 - s0) / 100.0))):
+            xy, t, n, hw, yaw = self._frame(s, side)
+            along = rng.random() < 0.5
+            lat = self._edge(s, side) + rng.uniform(0.5, 2.0) + (1.0 if along else 2.5)
+            self._car(b, rng, xy + side * lat * n, yaw + (0.0 if along else 0.5 * np.pi), CAR)
 
     def _car(self, b: _Builder, rng, c: np.ndarray, yaw: float, cls: int) -> None:
+        """A car (body and cabin), one object with its own instance id."""
         L, W = rng.uniform(3.8, 4.8), rng.uniform(1.7, 1.9)
         body_h, cabin_h = rng.uniform(0.6, 0.8), rng.uniform(0.45, 0.6)
         al = self._albedo(rng, cls)
-        b.part(TPL_BOX, (L, W, body_h), yaw, c, 0.3, al, cls, c, loss=0.05)
+        inst = self._next_instance
+        self._next_instance += 1
+        b.part(TPL_BOX, (L, W, body_h), yaw, c, 0.3, al, cls, c, loss=0.05, inst=inst)
         t = np.array([np.cos(yaw), np.sin(yaw)])
         b.part(TPL_BOX, (L * 0.55, W * 0.92, cabin_h), yaw, c - 0.05 * L * t, 0.3 + body_h,
-               al * 0.7, cls, c, loss=0.5)
+               al * 0.7, cls, c, loss=0.5, inst=inst)
+        b.next_object()
 
     # ------------------------------------------------------------------ meshing
 
     def _mesh_parts(self, idx: np.ndarray, parts: dict[str, np.ndarray]):
-        """Triangles ``(F, 3, 3)`` (world frame), albedo and class of parts ``idx``."""
-        tris, albedo, cls, loss = [], [], [], []
+        """Triangles ``(F, 3, 3)`` (world frame), albedo, class, loss and instance of parts ``idx``."""
+        tris, albedo, cls, loss, inst = [], [], [], [], []
         tpl_of = parts["tpl"][idx]
         for tpl in np.unique(tpl_of):
             sel = idx[tpl_of == tpl]
@@ -613,11 +871,13 @@ class StreetWorld:
             albedo.append(np.repeat(parts["albedo"][sel], len(f)))
             cls.append(np.repeat(parts["cls"][sel], len(f)))
             loss.append(np.repeat(parts["loss"][sel], len(f)))
+            inst.append(np.repeat(parts["inst"][sel], len(f)))
         if not tris:
             empty = np.zeros(0, np.float32)
-            return np.zeros((0, 3, 3)), empty, np.zeros(0, np.uint8), empty
+            return np.zeros((0, 3, 3)), empty, np.zeros(0, np.uint8), empty, np.zeros(0, np.uint16)
         return (np.concatenate(tris), np.concatenate(albedo).astype(np.float32),
-                np.concatenate(cls).astype(np.uint8), np.concatenate(loss).astype(np.float32))
+                np.concatenate(cls).astype(np.uint8), np.concatenate(loss).astype(np.float32),
+                np.concatenate(inst).astype(np.uint16))
 
     def _ground_tile(self, i: int, j: int):
         ts, cell = self.config.tile_size, self.config.ground_cell
@@ -638,10 +898,11 @@ class StreetWorld:
         # one albedo per tile and class (the road looks uniform), slight per-triangle texture
         base = rng.uniform(lo, hi)
         albedo = base[cls - 1] * rng.uniform(0.9, 1.1, size=len(cls))
-        return tris, albedo.astype(np.float32), cls.astype(np.uint8), np.zeros(len(cls), np.float32)
+        return (tris, albedo.astype(np.float32), cls.astype(np.uint8), np.zeros(len(cls), np.float32),
+                np.zeros(len(cls), np.uint16))
 
     def tile(self, i: int, j: int):
-        """Triangles (world frame), albedo and class of tile ``(i, j)`` (cached)."""
+        """Triangles (world frame), albedo, class, loss and instance of tile ``(i, j)`` (cached)."""
         key = (i, j)
         if key in self._tiles:
             self._tiles.move_to_end(key)
@@ -687,6 +948,7 @@ class StreetWorld:
             albedo=np.concatenate([p[1] for p in parts]),
             cls=np.concatenate([p[2] for p in parts]),
             loss=np.concatenate([p[3] for p in parts]),
+            inst=np.concatenate([p[4] for p in parts]),
         )
         self._scenes[key] = scene
         if len(self._scenes) > 2:
@@ -711,13 +973,13 @@ class StreetWorld:
         t_meet = np.where(meet_s > s_hi, self.times[-1] + (meet_s - s_hi) / 10.0, t_meet)
         speed = rng.uniform(5.0, 15.0, n)
         b = _Builder()
+        self._next_instance = MOVING_INSTANCE0
         for k in range(n):
-            self._car(b, rng, np.zeros(2), 0.0, MOVING_CAR)
-            b.next_object()
+            self._car(b, rng, np.zeros(2), 0.0, MOVING_CAR)  # object k: group k
         self._veh = dict(meet_s=meet_s, t_meet=t_meet, speed=speed, parts=b.arrays())
 
     def vehicles_at(self, time: float, position: np.ndarray) -> tuple[np.ndarray, ...] | None:
-        """Triangles (world frame), albedo, class and loss of the moving vehicles at ``time``
+        """Triangles (world frame), albedo, class, loss and instance of the moving vehicles at ``time``
         within reach of ``position``; None when there are none."""
         if self._veh is None or len(self._veh["speed"]) == 0:
             return None
