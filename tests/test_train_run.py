@@ -349,13 +349,14 @@ def test_corrupt_validation_scan_does_not_stop_training(tmp_path, caplog):
     assert str(bad) in caplog.text and "constant-velocity fallback" in caplog.text
 
 
-def test_float64_label_stays_on_the_host(root, tmp_path):
+def test_float64_label_travels_as_float32(root, tmp_path):
     from eliot_lo.train.trainer import PairDataModule
 
     cfg = _cfg(tmp_path)
     data = PairDataModule(cfg, *build_datasets(cfg, root))
     batch = {"points_p": torch.zeros(1, 4, 4), "T_p_q": torch.eye(4, dtype=torch.float64)[None]}
-    assert set(data.on_before_batch_transfer(batch, 0)) == {"points_p"}
+    out = data.on_before_batch_transfer(batch, 0)
+    assert set(out) == {"points_p", "T_p_q"} and out["T_p_q"].dtype == torch.float32
 
 
 def test_save_weights_write_error_names_the_file(tmp_path):

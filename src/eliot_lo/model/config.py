@@ -21,6 +21,9 @@ Choices the paper leaves open are settings, documented on the field:
 * ``transformer.dec_n_query`` / ``dec_init`` / ``memory_pos``: how the decoder queries are
   formed from Q's keypoints (3DETR's query projection) and what they start from.
 * ``head.pn_norm`` / ``head.fc_norm``: batch norm as in the PointNet lineage, or layer norm.
+* ``irfe.mode`` / ``head.kind``: the paper's FPS-order pairing and regression head, or a
+  kNN flow embedding with soft correspondences and a weighted-Kabsch head (FlowNet3D /
+  DeepCLR / DCP lineage; what the CPU-trained ``small_flow`` preset uses).
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from eliot_lo.errors import EliotError
 __all__ = [
     "InputConfig",
     "SetAbstractionConfig",
+    "IRFEConfig",
     "PositionalEncodingConfig",
     "TransformerConfig",
     "HeadConfig",
@@ -127,6 +131,43 @@ class SetAbstractionConfig(_Section):
         return sum(m[-1] for m in self.mlp)
 
 
+class IRFEConfig(_Section):
+    """How the tokens of P and Q are related before the transformer (the IRFE stage).
+
+    ``mode``: 'fps_pairing' (the paper): token i is ``[gamma(p_i), gamma(q_i), f_i, g_i]``,
+    keypoint i of P next to keypoint i of Q by FPS order, no matching. 'knn' (not in the
+    paper; the flow embedding of its lineage, FlowNet3D / DeepCLR, see
+    :mod:`eliot_lo.model.flow`): for each keypoint p_i of P, ``k`` candidate points of Q
+    inside ``radius`` metres (a random subset of the ball, so that no motion is preferred),
+    an MLP (``mlp`` widths) over ``[q_j - p_i, f_i, g_j]``, max pooled, plus a learned soft
+    correspondence ``q_hat_i``; token i is ``[gamma(p_i), e_i, f_i, q_hat_i - p_i]``. Q's set
+    abstraction then runs at every prepared point (dense features), not only at its
+    keypoints. ``radius`` bounds the motion a keypoint can follow: 3 m covers 25 m/s at
+    10 Hz plus a few degrees of yaw at 30 m.
+    """
+
+    mode: Literal["fps_pairing", "knn"] = "fps_pairing"
+    k: int = Field(64, ge=1, description="candidates of Q per keypoint of P ('knn')")
+    radius: float = Field(3.0, gt=0.0, description="candidate ball radius in metres ('knn')")
+    mlp: list[int] = Field([64, 64], min_length=1, description="flow-embedding MLP widths ('knn')")
+    q_points: int = Field(2048, ge=1, description=(
+        "Q's candidate points ('knn'): an evenly strided subset of the prepared points (in "
+        "the hash order a random one), each with set-abstraction features from its nearest "
+        "neighbours; the candidates of a keypoint are a random subset of those in its ball."))
+
+    refine_radius: float | None = Field(None, gt=0.0, description=(
+        "'knn' with head.kind 'kabsch': a second correspondence pass in a ball of this radius "
+        "around where the first pose puts P's keypoints in Q (coarse to fine, PWCLO-Net's "
+        "warping); its pose is the output. None: one pass."))
+    refine_k: int | None = Field(None, ge=1, description="candidates of the second pass (None: k)")
+
+    @model_validator(mode="after")
+    def _check(self) -> IRFEConfig:
+        if min(self.mlp) < 1:
+            raise ValueError("irfe.mlp widths must be positive")
+        return self
+
+
 class PositionalEncodingConfig(_Section):
     """gamma(.) of the IRFE and of the decoder queries (3DETR's PositionEmbeddingCoordsSine)."""
 
@@ -184,7 +225,17 @@ class TransformerConfig(_Section):
 
 
 class HeadConfig(_Section):
-    """MLP_pn (Conv1d per query), max pool, MLP_fc -> 8 numbers (a dual quaternion)."""
+    """The pose head.
+
+    ``kind``: 'regression' (the paper): MLP_pn (Conv1d per decoder query), max pool, MLP_fc
+    -> 8 numbers (a dual quaternion). 'kabsch' (not in the paper; DCP / DeepVCP lineage, see
+    :mod:`eliot_lo.model.flow`, needs ``irfe.mode = 'knn'``): per encoder token a weight
+    (MLP of ``weight_hidden`` units, softplus), and ``T_P_Q`` as the weighted rigid fit of
+    the IRFE's soft correspondences; the decoder and MLP_pn / MLP_fc are then not built.
+    """
+
+    kind: Literal["regression", "kabsch"] = "regression"
+    weight_hidden: int = Field(64, ge=1, description="hidden units of the 'kabsch' weight MLP")
 
     pn: list[int] = Field([256, 512, 1024], min_length=2, description="MLP_pn widths")
     fc: list[int] = Field([1024, 512, 256, 8], min_length=2, description="MLP_fc widths")
@@ -211,6 +262,7 @@ class ModelConfig(_Section):
     seed: int = Field(0, description="seed of the random Fourier matrices (stored as buffers)")
     input: InputConfig = InputConfig()
     set_abstraction: SetAbstractionConfig = SetAbstractionConfig()
+    irfe: IRFEConfig = IRFEConfig()
     pos_encoding: PositionalEncodingConfig = PositionalEncodingConfig()
     transformer: TransformerConfig = TransformerConfig()
     head: HeadConfig = HeadConfig()
@@ -222,8 +274,12 @@ class ModelConfig(_Section):
             raise ValueError(f"Fourier features need an even width; c' = {c}")
         if self.transformer.dec_n_query > self.set_abstraction.n_key:
             raise ValueError("transformer.dec_n_query cannot exceed set_abstraction.n_key")
-        if self.head.pn[0] != self.transformer.dec_dim:
+        if self.head.kind == "regression" and self.head.pn[0] != self.transformer.dec_dim:
             raise ValueError("head.pn[0] must equal transformer.dec_dim")
+        if self.head.kind == "kabsch" and self.irfe.mode != "knn":
+            raise ValueError("head.kind 'kabsch' needs irfe.mode 'knn' (its soft correspondences)")
+        if self.irfe.mode == "knn" and self.set_abstraction.q_centres != "own":
+            raise ValueError("irfe.mode 'knn' groups Q itself; set_abstraction.q_centres must be 'own'")
         return self
 
     @property

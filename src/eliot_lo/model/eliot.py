@@ -47,7 +47,8 @@ from eliot_lo.model.config import ModelConfig
 from eliot_lo.model.encoding import PositionalEncoding
 from eliot_lo.model.head import PoseHead
 from eliot_lo.model.pointnet2 import SetAbstractionMSG
-from eliot_lo.model.sampling import gather_points
+from eliot_lo.model.flow import FlowEmbedding, KabschHead, RefineStage
+from eliot_lo.model.sampling import farthest_point_sample, gather_points
 from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
 __all__ = ["ELiOT", "ScanFeatures", "build_model", "hash_order", "pair_autocast"]
@@ -63,7 +64,9 @@ class ScanFeatures:
     xyz: keypoints ``[B, M, 3]`` in FPS order; features: raw features ``[B, M, c']``;
     pos: gamma(xyz) ``[B, M, c']``; index: position of each keypoint in the input ``[B, M]``;
     points: the checked, ordered input points ``[B, N, 3 + C]``, kept only by models that
-    group Q around P's keypoints (``set_abstraction.q_centres = "p_keypoints"``), else None.
+    group Q around P's keypoints (``set_abstraction.q_centres = "p_keypoints"``) or match
+    P's keypoints to Q's points (``irfe.mode = "knn"``), else None; point_features: the
+    set-abstraction features at every point ``[B, N, c']`` (``irfe.mode = "knn"`` only).
     """
 
     xyz: Tensor
@@ -71,6 +74,7 @@ class ScanFeatures:
     pos: Tensor
     index: Tensor
     points: Tensor | None = None
+    point_features: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -157,20 +161,29 @@ class ELiOT(nn.Module):
         memory_pos: bool = True,
         dec_init: str = "query",
         q_centres: str = "own",
+        flow: FlowEmbedding | None = None,
+        flow_points: int = 2048,
+        refine: RefineStage | None = None,
         config: ModelConfig | None = None,
     ):
         super().__init__()
         c = sa.out_dim
         self.sa = sa
         self.irfe_pos = irfe_pos
-        self.irfe_proj = nn.Linear(4 * c, enc_dim)
+        self.flow = flow
+        self.flow_points = int(flow_points)
+        self.refine = refine
+        width = 4 * c if flow is None else 2 * c + flow.out_dim + 3
+        self.irfe_proj = nn.Linear(width, enc_dim)
         self.encoder = encoder
-        self.enc_to_dec = nn.Identity() if enc_dim == dec_dim else nn.Linear(enc_dim, dec_dim)
+        self.enc_to_dec = (
+            nn.Identity() if enc_dim == dec_dim or decoder is None else nn.Linear(enc_dim, dec_dim)
+        )
         self.dec_pos = dec_pos
-        self.query_proj = nn.Sequential(
+        self.query_proj = None if decoder is None else nn.Sequential(
             nn.Linear(dec_dim, dec_dim), nn.ReLU(), nn.Linear(dec_dim, dec_dim), nn.ReLU()
         )
-        self.decoder = decoder
+        self.decoder = decoder  # None with a KabschHead (it reads the encoder tokens)
         self.head = head
         self.n_query = n_query
         self.point_order = point_order
@@ -219,11 +232,24 @@ class ELiOT(nn.Module):
             order = None
         xyz = points[..., :3].contiguous()
         feats = points[..., 3:].contiguous() if self.sa.in_features else None
-        new_xyz, new_feats, fps_idx = self.sa(xyz, feats)
+        cand = cand_feats = None
+        if self.flow is not None:
+            # keypoints (P's role) and candidate points (Q's role), both with kNN grouping
+            fps_idx = farthest_point_sample(xyz, self.sa.n_key, self.sa.backend).to(xyz.device)
+            new_xyz = gather_points(xyz, fps_idx)
+            stride = max(1, xyz.shape[1] // self.flow_points)
+            cand = xyz[:, ::stride][:, : self.flow_points].contiguous()  # B x N_c x 3
+            both = self.sa.features_knn(xyz, feats, torch.cat([new_xyz, cand], dim=1))
+            new_feats, cand_feats = both[:, : new_xyz.shape[1]], both[:, new_xyz.shape[1] :]
+        else:
+            new_xyz, new_feats, fps_idx = self.sa(xyz, feats)
         index = fps_idx if order is None else order.gather(1, fps_idx)
         pos = self.irfe_pos(new_xyz)
-        kept = points if self.q_centres == "p_keypoints" else None
-        return ScanFeatures(xyz=new_xyz, features=new_feats, pos=pos, index=index, points=kept)
+        kept = points if self.q_centres == "p_keypoints" else cand
+        return ScanFeatures(
+            xyz=new_xyz, features=new_feats, pos=pos, index=index, points=kept,
+            point_features=cand_feats,
+        )  # fmt: skip
 
     def _q_features(self, feat_p: ScanFeatures, feat_q: ScanFeatures) -> tuple[Tensor, Tensor]:
         """(gamma slot, raw features) of Q's half of the IRFE tokens (see ``q_centres``)."""
@@ -254,6 +280,8 @@ class ELiOT(nn.Module):
             raise EliotError(
                 f"P and Q batch sizes differ ({feat_p.batch_size} vs {feat_q.batch_size})"
             )
+        if self.flow is not None:
+            return self._forward_flow(feat_p, feat_q, return_attention)
         if self.training and self.head.uses_batchnorm_fc and feat_p.batch_size == 1:
             raise EliotError(
                 "training with batch size 1 is impossible with batch norm in MLP_fc; "
@@ -271,6 +299,43 @@ class ELiOT(nn.Module):
         result = {"dq": dq, "dq_raw": raw}
         if return_attention:
             result.update(attention=attn, keypoints_p=feat_p.xyz, keypoints_q=q_xyz)
+        return result
+
+    def _forward_flow(
+        self, feat_p: ScanFeatures, feat_q: ScanFeatures, return_attention: bool
+    ) -> dict[str, Tensor]:
+        """``irfe.mode = "knn"``: flow embedding, encoder, then the regression or Kabsch head."""
+        if feat_q.points is None or feat_q.point_features is None:
+            raise EliotError(
+                "this model matches P's keypoints to Q's points (irfe.mode = 'knn') and needs "
+                "Q's points and per-point features: encode Q with this model"
+            )
+        q_xyz_all = feat_q.points[..., :3].contiguous()
+        e, q_hat, valid = self.flow(feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features)
+        flow = (q_hat - feat_p.xyz).to(e.dtype)
+        s = torch.cat([feat_p.pos, e, feat_p.features, flow], dim=-1)
+        memory = self.encoder(self.irfe_proj(s))  # B x M x d
+        if isinstance(self.head, KabschHead):
+            dq, weights, T1 = self.head(memory, feat_p.xyz, q_hat, valid)
+            result = {"dq": dq, "q_hat": q_hat, "weights": weights, "valid": valid,
+                      "keypoints_p": feat_p.xyz}  # fmt: skip
+            if self.refine is not None:  # the refined pose is the output; the coarse one is kept
+                dq2, q_hat2, valid2, w2 = self.refine(
+                    memory, feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, T1
+                )
+                result.update(dq=dq2, q_hat=q_hat2, valid=valid2, weights=w2, dq_coarse=dq,
+                              q_hat_coarse=q_hat, valid_coarse=valid)  # fmt: skip
+            return result
+        memory = self.enc_to_dec(memory)
+        q_xyz = feat_q.xyz[:, : self.n_query]
+        query_pos = self.query_proj(self.dec_pos(q_xyz))
+        memory_pos = self.dec_pos(feat_p.xyz) if self.memory_pos else None
+        tgt = query_pos if self.dec_init == "query" else torch.zeros_like(query_pos)
+        out, attn = self.decoder(tgt, memory, query_pos, memory_pos, need_weights=return_attention)
+        dq, raw = self.head(out)
+        result = {"dq": dq, "dq_raw": raw, "q_hat": q_hat, "valid": valid, "keypoints_p": feat_p.xyz}
+        if return_attention:
+            result.update(attention=attn, keypoints_q=q_xyz)
         return result
 
     def forward(
@@ -342,13 +407,27 @@ def build_model(cfg: ModelConfig | str) -> ELiOT:
     encoder = TransformerEncoder(
         tr.enc_layers, tr.enc_dim, tr.enc_heads, tr.enc_ffn, tr.enc_dropout, tr.enc_activation
     )
-    decoder = TransformerDecoder(
-        tr.dec_layers, tr.dec_dim, tr.dec_heads, tr.dec_ffn, tr.dec_dropout, tr.dec_activation
-    )
-    head = PoseHead(hd.pn, hd.fc, pn_norm=hd.pn_norm, fc_norm=hd.fc_norm, dropout=hd.dropout)
+    flow = None
+    if cfg.irfe.mode == "knn":
+        flow = FlowEmbedding(
+            sa.out_dim, cfg.irfe.mlp, cfg.irfe.k, cfg.irfe.radius, backend=sa_cfg.backend
+        )
+    refine = None
+    if hd.kind == "kabsch":  # reads the encoder tokens: no decoder, no MLP_pn / MLP_fc
+        decoder, head = None, KabschHead(tr.enc_dim, hd.weight_hidden)
+        if cfg.irfe.refine_radius is not None:
+            refine = RefineStage(
+                sa.out_dim, tr.enc_dim, cfg.irfe.mlp, cfg.irfe.refine_k or cfg.irfe.k,
+                cfg.irfe.refine_radius, hd.weight_hidden, backend=sa_cfg.backend,
+            )  # fmt: skip
+    else:
+        decoder = TransformerDecoder(
+            tr.dec_layers, tr.dec_dim, tr.dec_heads, tr.dec_ffn, tr.dec_dropout, tr.dec_activation
+        )
+        head = PoseHead(hd.pn, hd.fc, pn_norm=hd.pn_norm, fc_norm=hd.fc_norm, dropout=hd.dropout)
     return ELiOT(
         sa, irfe_pos, dec_pos, encoder, decoder, head,
         enc_dim=tr.enc_dim, dec_dim=tr.dec_dim, n_query=tr.dec_n_query,
         point_order=cfg.input.point_order, memory_pos=tr.memory_pos, dec_init=tr.dec_init,
-        q_centres=sa_cfg.q_centres, config=cfg,
+        q_centres=sa_cfg.q_centres, flow=flow, flow_points=cfg.irfe.q_points, refine=refine, config=cfg,
     )  # fmt: skip

@@ -17,7 +17,12 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from eliot_lo.model.sampling import ball_query_multi, farthest_point_sample, gather_points
+from eliot_lo.model.sampling import (
+    ball_query_multi,
+    farthest_point_sample,
+    gather_points,
+    knn_query,
+)
 
 __all__ = ["PointwiseMLP", "SetAbstractionMSG", "last_axis_norm"]
 
@@ -117,6 +122,14 @@ class SetAbstractionMSG(nn.Module):
         """
         groups = ball_query_multi(xyz, centers, self.radii, self.nsamples, self.backend)
         return self._pool(xyz, features, centers, [g.to(xyz.device) for g in groups])
+
+    def features_knn(self, xyz: Tensor, features: Tensor | None, centers: Tensor) -> Tensor:
+        """As :meth:`features_at`, grouping each scale's ``nsample`` *nearest* points within
+        its radius (:func:`~eliot_lo.model.sampling.knn_query`) instead of the first ones in
+        index order: one vectorised k-d tree query per scale, for the thousands of centres
+        of ``irfe.mode = "knn"`` (Q's candidates)."""
+        groups = [knn_query(xyz, centers, k, r) for r, k in zip(self.radii, self.nsamples)]
+        return self._pool(xyz, features, centers, groups)
 
     def _pool(
         self, xyz: Tensor, features: Tensor | None, new_xyz: Tensor, groups: list[Tensor]

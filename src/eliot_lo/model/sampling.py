@@ -65,6 +65,7 @@ __all__ = [
     "ball_query",
     "ball_query_multi",
     "gather_points",
+    "knn_query",
 ]
 
 try:  # optional fast FPS on CPU (eliot-lo[fast])
@@ -262,3 +263,36 @@ def ball_query(
 ) -> Tensor:
     """Ball query for one radius -> ``[B, M, nsample]`` int64 (see the module docstring)."""
     return ball_query_multi(xyz, centers, [radius], [nsample], backend)[0]
+
+
+@torch.no_grad()
+def knn_query(xyz: Tensor, centers: Tensor, k: int, radius: float | None = None) -> Tensor:
+    """The ``k`` nearest points of ``xyz [B, N, 3]`` to each centre ``[B, M, 3]`` ->
+    ``[B, M, k]`` int64, nearest first; neighbours farther than ``radius`` (when given) are
+    replaced by the nearest one (as the ball query pads). A k-d tree on CPU (one vectorised
+    query, much faster than a ball query's hit lists for thousands of centres), all pairs
+    with ``topk`` elsewhere. Ties between equidistant points are not specified.
+    """
+    B, N, _ = xyz.shape
+    k_eff = min(int(k), N)
+    if xyz.device.type == "cpu":
+        from scipy.spatial import cKDTree
+
+        pts_all = xyz.detach().to(torch.float32).numpy()
+        ctr_all = centers.detach().to(torch.float32).numpy()
+        out = np.empty(ctr_all.shape[:2] + (k_eff,), dtype=np.int64)
+        ub = np.inf if radius is None else float(radius)
+        for b in range(B):
+            _, idx = cKDTree(pts_all[b]).query(ctr_all[b], k=k_eff, distance_upper_bound=ub)
+            idx = idx.reshape(len(ctr_all[b]), k_eff)
+            first = np.where(idx[:, :1] >= N, 0, idx[:, :1])
+            out[b] = np.where(idx >= N, first, idx)
+        res = torch.from_numpy(out)
+    else:
+        d2 = squared_distance(xyz[:, None, :, :], centers[:, :, None, :])  # B x M x N
+        d2v, res = d2.topk(k_eff, dim=-1, largest=False)
+        if radius is not None:
+            res = torch.where(d2v < radius * radius, res, res[..., :1])
+    if k_eff < k:  # fewer points than k: repeat the nearest
+        res = torch.cat([res, res[..., :1].expand(-1, -1, k - k_eff)], dim=-1)
+    return res.to(xyz.device)

@@ -160,10 +160,30 @@ class OptimConfig(_Section):
 
 
 class LossConfig(_Section):
-    """Weights of :func:`eliot_lo.model.losses.dual_quat_loss` (``w_d`` dual, ``w_r`` real part)."""
+    """The training loss: ``w_d L_d + w_r L_r`` (:func:`eliot_lo.model.losses.dual_quat_loss`)
+    plus, for models with soft correspondences (``irfe.mode = "knn"``), ``w_corr L_corr``.
+
+    * ``weighting``: 'fixed' uses ``w_d`` / ``w_r`` as given (DeepCLR weights the real part
+      ~200x on KITTI: one degree of yaw is ~0.009 in the real part against ~0.5 in the dual
+      part for 1 m). 'learned': homoscedastic uncertainty weighting (Kendall et al. 2018, as
+      PWCLO-Net / EfficientLO-Net): ``L_d exp(-s_d) + s_d + L_r exp(-s_r) + s_r`` with
+      learned ``s_d``, ``s_r`` starting at ``-log w_d`` / ``-log w_r``.
+    * ``L_corr`` (dense supervision, free from the ground truth): the mean over keypoints of
+      ``min(|q_hat_i - T_gt^-1 p_i|, corr_cap)``, the distance of each soft correspondence to
+      where P's keypoint truly lies in Q's frame (metres, capped so that keypoints with no
+      counterpart in Q, occluded or out of range, stop pulling).
+    * A refining model (``irfe.refine_radius``) is supervised on both passes: the first
+      pass's losses are added with weight ``w_coarse``.
+    """
 
     w_d: float = Field(default=1.0, ge=0.0)
     w_r: float = Field(default=1.0, ge=0.0)
+    weighting: Literal["fixed", "learned"] = "fixed"
+    w_corr: float = Field(default=0.0, ge=0.0)
+    corr_cap: float = Field(default=1.0, gt=0.0)
+    w_coarse: float = Field(default=0.5, ge=0.0, description=(
+        "weight of the first pass's pose and correspondence losses in a refining model "
+        "(irfe.refine_radius)"))
 
 
 class TrainConfig(_Section):
@@ -190,6 +210,10 @@ class TrainConfig(_Section):
     seed: int = 0
     progress_bar: bool = True
     matmul_precision: Literal["highest", "high", "medium"] = "high"
+    threads: int | None = Field(default=None, ge=1, description=(
+        "torch intra-op threads of the training process (None: torch's default, one per "
+        "core). On a shared CPU, fewer threads than cores avoid the stalls of a thread pool "
+        "whose workers wait for each other while another process holds a core."))
 
 
 class ValConfig(_Section):

@@ -42,6 +42,7 @@ from eliot_lo.train.data import PairDataset, ResumableDataLoader, SequenceInfo
 
 __all__ = [
     "EliotLightningModule",
+    "correspondence_loss",
     "check_validation_lengths",
     "evaluate_relative_motions",
     "fill_missing_motions",
@@ -49,6 +50,33 @@ __all__ = [
 ]
 
 log = logging.getLogger("eliot_lo.train")
+
+
+def _yaw(T: np.ndarray) -> np.ndarray:
+    """Yaw (rad, about LiDAR z) of rigid transforms ``(M, 4, 4)``."""
+    return np.arctan2(T[:, 1, 0], T[:, 0, 0])
+
+
+def _mean_motion(T: np.ndarray) -> np.ndarray:
+    """The mean of motions ``(M, 4, 4)``: mean translation, rotation of the mean rotation
+    vector (exact enough for the small frame-to-frame rotations of odometry)."""
+    from eliot_lo.core.geometry import axis_angle_to_matrix, make_se3, matrix_to_axis_angle
+
+    rv = matrix_to_axis_angle(T[:, :3, :3]).mean(axis=0)
+    return make_se3(axis_angle_to_matrix(rv), T[:, :3, 3].mean(axis=0))
+
+
+def correspondence_loss(
+    q_hat: torch.Tensor, p: torch.Tensor, valid: torch.Tensor, T_p_q: torch.Tensor, cap: float
+) -> torch.Tensor:
+    """Mean over valid keypoints of ``min(|q_hat_i - T_p_q^-1 p_i|, cap)`` (see
+    :class:`~eliot_lo.train.config.LossConfig`): ``q_hat``, ``p`` ``[B, M, 3]``, ``valid``
+    ``[B, M]``, ``T_p_q`` ``[B, 4, 4]`` (the label, after augmentation)."""
+    T = torch.linalg.inv(T_p_q.double()).to(q_hat.dtype)  # T_Q_P
+    target = p.to(q_hat.dtype) @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]
+    err = (q_hat - target).norm(dim=-1).clamp(max=cap)
+    v = valid.to(err.dtype)
+    return (err * v).sum() / v.sum().clamp_min(1.0)
 
 
 def lr_factor(step: int, optim: OptimConfig, max_steps: int) -> float:
@@ -162,10 +190,15 @@ class EliotLightningModule(pl.LightningModule):
         self.save_hyperparameters({"config": cfg.to_dict()})
         # built as exported: model.input carries the training input (data.num_points, ranges)
         self.model = build_model(cfg.inference_model_config())
+        self.log_var = None
+        if cfg.loss.weighting == "learned":
+            init = [-math.log(max(cfg.loss.w_d, 1e-6)), -math.log(max(cfg.loss.w_r, 1e-6))]
+            self.log_var = torch.nn.Parameter(torch.tensor(init, dtype=torch.float32))
         self.stop_reason: str | None = None
         self._val_index: list[torch.Tensor] = []
         self._val_dq: list[torch.Tensor] = []
         self._val_valid: list[torch.Tensor] = []
+        self._baselines: dict[str, float] | None = None
 
     # ------------------------------------------------------------------ steps
 
@@ -175,10 +208,30 @@ class EliotLightningModule(pl.LightningModule):
     def _losses(self, batch: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         from eliot_lo.model.losses import dual_quat_loss
 
+        lc = self.cfg.loss
         out = self.model(batch["points_p"], batch["points_q"])
         # the raw head output: the loss projects it onto unit dual quaternions itself
         pred = out.get("dq_raw", out["dq"])
-        losses = dual_quat_loss(pred.float(), batch["dq_gt"].float(), w_d=self.cfg.loss.w_d, w_r=self.cfg.loss.w_r)
+        losses = dual_quat_loss(pred.float(), batch["dq_gt"].float(), w_d=lc.w_d, w_r=lc.w_r)
+        if self.log_var is not None:  # homoscedastic uncertainty weighting
+            s_d, s_r = self.log_var[0], self.log_var[1]
+            losses["loss"] = (losses["l_d"] * torch.exp(-s_d) + s_d
+                              + losses["l_r"] * torch.exp(-s_r) + s_r)  # fmt: skip
+        if "q_hat" in out and "T_p_q" in batch:
+            losses["l_corr"] = correspondence_loss(
+                out["q_hat"], out["keypoints_p"], out["valid"], batch["T_p_q"], lc.corr_cap
+            )
+            if lc.w_corr > 0:
+                losses["loss"] = losses["loss"] + lc.w_corr * losses["l_corr"]
+        if "dq_coarse" in out:  # the first pass of a refining model: supervised alike
+            coarse = dual_quat_loss(out["dq_coarse"].float(), batch["dq_gt"].float(), w_d=lc.w_d, w_r=lc.w_r)
+            losses["l_d_coarse"], extra = coarse["l_d"], coarse["loss"]
+            if "T_p_q" in batch:
+                losses["l_corr_coarse"] = correspondence_loss(
+                    out["q_hat_coarse"], out["keypoints_p"], out["valid_coarse"], batch["T_p_q"], lc.corr_cap
+                )
+                extra = extra + lc.w_corr * losses["l_corr_coarse"]
+            losses["loss"] = losses["loss"] + lc.w_coarse * extra
         return losses, out["dq"]
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
@@ -206,6 +259,9 @@ class EliotLightningModule(pl.LightningModule):
         self.log("train/loss", loss.detach(), prog_bar=True, batch_size=bs)
         self.log("train/l_d", losses["l_d"].detach(), batch_size=bs)
         self.log("train/l_r", losses["l_r"].detach(), batch_size=bs)
+        for key in ("l_corr", "l_d_coarse", "l_corr_coarse"):
+            if key in losses:
+                self.log(f"train/{key}", losses[key].detach(), batch_size=bs)
         self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=bs)
         return loss
 
@@ -238,12 +294,15 @@ class EliotLightningModule(pl.LightningModule):
             valid = torch.ones_like(batch["index"], dtype=torch.bool)
         valid = valid.to(torch.bool)
         if bool(valid.any()):
-            good = {k: v[valid] for k, v in batch.items() if k in ("points_p", "points_q", "dq_gt")}
+            good = {k: v[valid] for k, v in batch.items() if k in ("points_p", "points_q", "dq_gt", "T_p_q")}
             losses, dq_good = self._losses(good)
             bs = int(valid.sum())
             self.log("val/loss", losses["loss"], sync_dist=True, batch_size=bs)
             self.log("val/l_d", losses["l_d"], sync_dist=True, batch_size=bs)
             self.log("val/l_r", losses["l_r"], sync_dist=True, batch_size=bs)
+            for key in ("l_corr", "l_d_coarse", "l_corr_coarse"):
+                if key in losses:
+                    self.log(f"val/{key}", losses[key], sync_dist=True, batch_size=bs)
             dq = torch.zeros((len(valid), 8), dtype=torch.float32, device=dq_good.device)
             dq[valid] = dq_good.detach().float()
         else:  # nothing readable in this batch: every pair gets the fallback
@@ -295,6 +354,9 @@ class EliotLightningModule(pl.LightningModule):
             dataset, T_rel, lengths=self.cfg.val.segment_lengths, step_size=self.cfg.val.step_size,
             valid=is_valid,
         )
+        diag = self._collapse_diagnostics(dataset, T_rel, is_valid)
+        for key, value in diag.items():
+            self.log(f"val/{key}", value, sync_dist=True)
         self.log("val/missing_pairs", float(n - is_valid.sum()), sync_dist=True)
         # identical on every rank (computed from the gathered predictions); the sync is a
         # no-op mean that keeps Lightning's bookkeeping uniform across ranks
@@ -304,6 +366,48 @@ class EliotLightningModule(pl.LightningModule):
             self.log(f"val/{sid}/t_rel", float(rep.t_rel), sync_dist=True)
             self.log(f"val/{sid}/r_rel", float(rep.r_rel), sync_dist=True)
         self.last_val_report = report
+
+    def _collapse_diagnostics(
+        self, dataset: PairDataset, T_rel: np.ndarray, valid: np.ndarray
+    ) -> dict[str, float]:
+        """What makes a collapse visible next to ``val/t_rel``: the KITTI metric and losses
+        of the two constant predictors on the same validation pairs (``identity``: standing
+        still; ``mean``: the mean training motion), and the correlation of the predicted
+        forward translation (``corr_tx``, LiDAR x) and yaw (``corr_yaw``) with the truth
+        over the readable pairs. A model that predicts one motion for every pair has
+        correlations near 0 and a t_rel near the ``mean`` baseline's."""
+        from eliot_lo.core.geometry import matrix_to_dual_quat
+
+        n = len(dataset)
+        gt = np.stack([dataset.label(i) for i in range(n)])
+        out: dict[str, float] = {}
+        v = valid.astype(bool)
+        if v.sum() >= 3:
+            for key, f in (("corr_tx", lambda T: T[:, 0, 3]), ("corr_yaw", _yaw)):
+                a, b = f(T_rel[v]), f(gt[v])
+                ok = a.std() > 0 and b.std() > 0
+                out[key] = float(np.corrcoef(a, b)[0, 1]) if ok else 0.0
+        if self._baselines is None:
+            train: PairDataset = self.trainer.datamodule.train_dataset
+            labels = np.stack([train.label(i) for i in range(len(train))])
+            mean = _mean_motion(labels)
+            lc = self.cfg.val
+            base: dict[str, float] = {}
+            dq_gt = matrix_to_dual_quat(gt)
+            for name, T in (("identity", np.eye(4)), ("mean", mean)):
+                rep = evaluate_relative_motions(
+                    dataset, np.broadcast_to(T, (n, 4, 4)).copy(), lengths=lc.segment_lengths,
+                    step_size=lc.step_size,
+                )
+                dq = np.broadcast_to(matrix_to_dual_quat(T), dq_gt.shape)
+                flip = np.where(dq_gt[:, :1] < 0, -1.0, 1.0)
+                base[f"baseline_{name}_t_rel"] = float(rep.pooled.t_rel)
+                base[f"baseline_{name}_r_rel"] = float(rep.pooled.r_rel)
+                base[f"baseline_{name}_l_d"] = float(np.linalg.norm(dq[:, 4:] - flip * dq_gt[:, 4:], axis=1).mean())
+                base[f"baseline_{name}_l_r"] = float(np.linalg.norm(dq[:, :4] - flip * dq_gt[:, :4], axis=1).mean())
+            self._baselines = base
+        out.update(self._baselines)
+        return out
 
     # ------------------------------------------------------------------ optimisation
 
@@ -315,6 +419,8 @@ class EliotLightningModule(pl.LightningModule):
         for p in self.model.parameters():
             if p.requires_grad:
                 (decay if p.ndim >= 2 else no_decay).append(p)
+        if self.log_var is not None:
+            no_decay.append(self.log_var)
         groups = [{"params": decay, "weight_decay": o.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
         opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=o.lr, betas=tuple(o.betas), eps=o.eps)
         max_steps = self.cfg.trainer.max_steps

@@ -178,9 +178,10 @@ class PairDataModule(pl.LightningDataModule):
         return dict(num_workers=w, collate_fn=collate_pairs, pin_memory=cuda, persistent_workers=w > 0)
 
     def on_before_batch_transfer(self, batch: Any, dataloader_idx: int) -> Any:
-        # T_p_q (float64, for inspection) is used by no step: it stays on the host
-        if isinstance(batch, dict):
-            batch = {k: v for k, v in batch.items() if k != "T_p_q"}
+        # the float64 label T_p_q travels as float32 (devices such as MPS have no float64);
+        # the correspondence loss of irfe.mode 'knn' models reads it
+        if isinstance(batch, dict) and "T_p_q" in batch:
+            batch = {**batch, "T_p_q": batch["T_p_q"].to(torch.float32)}
         return batch
 
     def train_dataloader(self) -> ResumableDataLoader:
@@ -319,6 +320,8 @@ def train(
         raise EliotError("a run exists here already; pass --resume to continue it or choose another --out",
                          path=out_dir)
     torch.set_float32_matmul_precision(cfg.trainer.matmul_precision)
+    if cfg.trainer.threads is not None:
+        torch.set_num_threads(cfg.trainer.threads)
     pl.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
     module = EliotLightningModule(cfg)
     data = PairDataModule(cfg, train_ds, val_ds)

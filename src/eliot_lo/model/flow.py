@@ -1,0 +1,185 @@
+"""Correspondence stage for ELiOT: a kNN flow embedding and a weighted-Kabsch pose head.
+
+Not in the ELiOT paper, whose IRFE pairs keypoint i of P with keypoint i of Q by FPS order
+and whose head regresses the dual quaternion from a max-pooled feature. On the 2-core CPU
+budget of this project that network only learns the mean training motion (see
+``eliot_lo/weights/README.md``). These modules add what the paper's lineage does where the
+paper is silent about correspondence:
+
+* :class:`FlowEmbedding` (``irfe.mode = "knn"``; FlowNet3D, Liu et al. CVPR 2019 / DeepCLR,
+  Horn et al. IROS 2020): for every keypoint ``p_i`` of P, ``k`` candidate points ``q_j``
+  of Q drawn inside a ball of ``radius`` metres around ``p_i`` (Q's *prepared points*, not
+  its keypoints, so a match can be as precise as the point spacing; the ball query takes the
+  first ``k`` hits in the hash order, i.e. an unbiased random subset of the ball, not the
+  ``k`` nearest, which would bias every match towards zero motion). A shared MLP over
+  ``[q_j - p_i, f_i, g_j]`` (``f`` / ``g``: the set-abstraction features of P at ``p_i``
+  and of Q at ``q_j``), max pooled over ``j``, is the flow embedding ``e_i``. A second MLP
+  over ``[h_ij, e_i]`` scores every candidate; the softmax over the candidates gives the
+  soft correspondence ``q_hat_i = sum_j a_ij q_j`` (in Q's frame).
+* :class:`KabschHead` (``head.kind = "kabsch"``; DCP, Wang & Solomon ICCV 2019; weighted
+  Procrustes as in DeepVCP / 3DRegNet): the transformer tokens give a non-negative weight
+  ``w_i`` per keypoint, and ``T_P_Q`` is the closed-form weighted least-squares rigid fit of
+  ``q_hat_i -> p_i`` (Horn's quaternion method, Horn 1987: the eigenvector of the largest
+  eigenvalue of a symmetric 4x4 matrix; its gradient is conditioned by the fit's eigengap,
+  unlike an SVD whose gradient explodes when two singular values of the covariance are
+  close, as they are in any scene with similar x and y extents).
+
+Shapes: B pairs, M keypoints of P, N prepared points of Q, K = ``k`` candidates, c' the
+set-abstraction width, H the flow-MLP width.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix
+from eliot_lo.model.sampling import ball_query_multi, gather_points, squared_distance
+
+__all__ = ["FlowEmbedding", "KabschHead", "RefineStage", "weighted_horn"]
+
+
+class FlowEmbedding(nn.Module):
+    """forward(p ``[B, M, 3]``, f ``[B, M, c']``, q_points ``[B, N, 3]``, g ``[B, N, c']``) ->
+    ``(e [B, M, H], q_hat [B, M, 3], valid [B, M])``.
+
+    ``valid`` is False for keypoints with no candidate inside the ball (their ``q_hat`` is
+    ``p`` itself and the pose head gives them weight 0). Padding repeats of the ball query
+    (fewer hits than ``k``) are masked out of the max pool and the softmax.
+    """
+
+    def __init__(self, c: int, widths: Sequence[int], k: int, radius: float, backend: str = "auto"):
+        super().__init__()
+        widths = [int(w) for w in widths]
+        h = widths[0]
+        self.k, self.radius, self.backend = int(k), float(radius), backend
+        # first layer of the MLP over [q_j - p_i, f_i, g_j], split by input so that f and g
+        # are projected once per point instead of once per (i, j) pair (the same linear map)
+        self.proj_f = nn.Linear(c, h)
+        self.proj_g = nn.Linear(c, h, bias=False)
+        self.proj_x = nn.Linear(3, h, bias=False)
+        layers: list[nn.Module] = [nn.ReLU()]
+        for c_in, c_out in zip(widths[:-1], widths[1:]):
+            layers += [nn.Linear(c_in, c_out), nn.ReLU()]
+        self.mlp = nn.Sequential(*layers)
+        self.out_dim = widths[-1]
+        self.score_e = nn.Linear(widths[-1], widths[-1], bias=False)
+        self.score = nn.Linear(widths[-1], 1)
+
+    def candidates(self, p: Tensor, q_points: Tensor) -> tuple[Tensor, Tensor]:
+        """Candidate indices ``[B, M, K]`` into Q's points and their mask ``[B, M, K]``."""
+        idx = ball_query_multi(q_points, p, [self.radius], [self.k], self.backend)[0]
+        idx = idx.to(p.device)
+        cand = gather_points(q_points, idx)  # B x M x K x 3
+        inside = squared_distance(cand, p[:, :, None, :]) < self.radius * self.radius
+        first = torch.zeros_like(inside)
+        first[..., 0] = True
+        not_pad = (idx != idx[..., :1]) | first  # the ball query pads with its first hit
+        return idx, inside & not_pad
+
+    def forward(
+        self, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``p``: where to look in Q's frame (P's keypoints, or where a first pose estimate
+        puts them); ``q_hat`` and the offsets are relative to it."""
+        idx, mask = self.candidates(p, q_points)
+        cand = gather_points(q_points, idx)  # B x M x K x 3
+        offset = cand - p[:, :, None, :]
+        gq = gather_points(self.proj_g(g), idx)  # B x M x K x H
+        h = self.mlp(self.proj_f(f)[:, :, None, :] + gq + self.proj_x(offset))  # B x M x K x H
+        neg = torch.finfo(h.dtype).min
+        e = h.masked_fill(~mask[..., None], neg).amax(dim=2)  # B x M x H
+        valid = mask.any(dim=-1)  # B x M
+        e = torch.where(valid[..., None], e, torch.zeros_like(e))
+        s = self.score(torch.relu(h + self.score_e(e)[:, :, None, :]))[..., 0]
+        a = s.float().masked_fill(~mask, float("-inf"))
+        a = torch.where(valid[..., None], a, torch.zeros_like(a)).softmax(dim=-1)  # B x M x K
+        q_hat = (a[..., None] * offset.float()).sum(dim=2) + p.float()
+        q_hat = torch.where(valid[..., None], q_hat, p.float())
+        return e, q_hat, valid
+
+
+def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Tensor:
+    """``T [B, 4, 4]`` minimising ``sum_i w_i |R src_i + t - dst_i|^2`` (``src``, ``dst``
+    ``[B, M, 3]``, ``w [B, M] >= 0``), by Horn's closed form (J. Opt. Soc. Am. A, 1987).
+
+    Computed in float64: the 4x4 eigenproblem is tiny, and float32 loses the last
+    milliradians of a fit over points 30 m away.
+    """
+    src, dst, w = src.double(), dst.double(), w.double()
+    wn = w / w.sum(dim=1, keepdim=True).clamp_min(eps)
+    cs = (wn[..., None] * src).sum(dim=1)  # B x 3
+    cd = (wn[..., None] * dst).sum(dim=1)
+    a, b = src - cs[:, None], dst - cd[:, None]
+    S = torch.einsum("bm,bmi,bmj->bij", wn, a, b)  # S_ij = sum w a_i b_j
+    sxx, sxy, sxz = S[:, 0, 0], S[:, 0, 1], S[:, 0, 2]
+    syx, syy, syz = S[:, 1, 0], S[:, 1, 1], S[:, 1, 2]
+    szx, szy, szz = S[:, 2, 0], S[:, 2, 1], S[:, 2, 2]
+    N = torch.stack([
+        torch.stack([sxx + syy + szz, syz - szy, szx - sxz, sxy - syx], -1),
+        torch.stack([syz - szy, sxx - syy - szz, sxy + syx, szx + sxz], -1),
+        torch.stack([szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy], -1),
+        torch.stack([sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz], -1),
+    ], dim=-2)  # fmt: skip
+    _, vecs = torch.linalg.eigh(N)
+    q = vecs[..., -1]  # (w, x, y, z) of the rotation src -> dst
+    q = torch.where(q[:, :1] < 0, -q, q)
+    R = quat_to_matrix(q)
+    t = cd - (R @ cs[..., None])[..., 0]
+    T = torch.zeros(src.shape[0], 4, 4, dtype=src.dtype, device=src.device)
+    T[:, :3, :3] = R
+    T[:, :3, 3] = t
+    T[:, 3, 3] = 1.0
+    return T
+
+
+class KabschHead(nn.Module):
+    """tokens ``[B, M, d]``, p ``[B, M, 3]``, q_hat ``[B, M, 3]``, valid ``[B, M]`` ->
+    ``(dq [B, 8], weights [B, M], T [B, 4, 4] float64)``: ``T_P_Q`` fitted to
+    ``q_hat_i -> p_i`` with learned weights ``w_i = softplus(MLP(token_i))`` (0 where
+    ``valid`` is False)."""
+
+    def __init__(self, d: int, hidden: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(d, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+        with torch.no_grad():  # start near uniform weights
+            self.mlp[-1].weight.mul_(0.01)
+            self.mlp[-1].bias.fill_(0.5413)  # softplus(0.5413) = 1
+
+    def forward(self, tokens: Tensor, p: Tensor, q_hat: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
+        with torch.autocast(tokens.device.type, enabled=False):
+            w = nn.functional.softplus(self.mlp(tokens.float())[..., 0]) * valid.float()
+            w = w + 1e-6 * valid.float()  # never all-zero while one keypoint is valid
+            T = weighted_horn(q_hat, p, w)
+            dq = matrix_to_dual_quat(T).float()
+        return dq, w, T
+
+
+class RefineStage(nn.Module):
+    """A second, finer correspondence pass (``irfe.refine_radius``; the coarse-to-fine
+    warping of PWCLO-Net, Wang et al. CVPR 2021, with one level).
+
+    P's keypoints are moved into Q's frame by the first estimate (``T1^-1 p_i``, with no
+    gradient through ``T1``), a :class:`FlowEmbedding` of its own searches a smaller ball
+    around them, and a :class:`KabschHead` whose weights read ``[token_i, e2_i]`` fits the
+    new soft correspondences to ``p_i``: the result is the full ``T_P_Q``, not an increment.
+
+    forward(tokens ``[B, M, d]``, p, f, q_points, g, T1 ``[B, 4, 4]``) ->
+    ``(dq, q_hat, valid, weights)``.
+    """
+
+    def __init__(self, c: int, d: int, widths: Sequence[int], k: int, radius: float,
+                 hidden: int, backend: str = "auto"):  # fmt: skip
+        super().__init__()
+        self.flow = FlowEmbedding(c, widths, k, radius, backend)
+        self.head = KabschHead(d + self.flow.out_dim, hidden)
+
+    def forward(self, tokens: Tensor, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
+                T1: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+        T_q_p = torch.linalg.inv(T1.detach()).to(p.dtype)
+        p_in_q = p @ T_q_p[:, :3, :3].transpose(1, 2) + T_q_p[:, None, :3, 3]
+        e, q_hat, valid = self.flow(p_in_q, f, q_points, g)
+        dq, w, _ = self.head(torch.cat([tokens, e.to(tokens.dtype)], dim=-1), p, q_hat, valid)
+        return dq, q_hat, valid, w

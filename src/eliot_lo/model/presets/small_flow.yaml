@@ -1,0 +1,36 @@
+# `small_flow`: the CPU-trainable ELiOT. The `small` network's set abstraction and
+# transformer, with the paper's FPS-order pairing replaced by a kNN flow embedding over Q's
+# points and the regression head by a weighted-Kabsch head (irfe.mode 'knn', head.kind
+# 'kabsch', see eliot_lo/model/flow.py). Trained with `eliot train --config sim_cpu_flow`.
+name: small_flow
+seed: 0
+input:
+  num_points: 4096
+  max_range: 30.0
+  point_order: hash
+set_abstraction:
+  n_key: 512
+  radii: [0.75, 1.5]
+  nsample: [8, 16]
+  mlp: [[16, 16, 32], [16, 16, 32]]
+irfe:
+  mode: knn
+  k: 32
+  q_points: 1024
+  radius: 3.0
+  mlp: [64, 64]
+pos_encoding:
+  kind: nerf
+  bounds_min: [-30.0, -30.0, -5.0]
+  bounds_max: [30.0, 30.0, 5.0]
+transformer:
+  enc_layers: 1
+  enc_dim: 64
+  enc_heads: 4
+  enc_ffn: 128
+  enc_dropout: 0.0
+  dec_dim: 64
+  dec_n_query: 256
+head:
+  kind: kabsch
+  weight_hidden: 64

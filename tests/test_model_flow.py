@@ -1,0 +1,142 @@
+"""The correspondence variant of ELiOT: kNN flow embedding + weighted-Kabsch head."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from _helpers_model import rigid_pairs
+from eliot_lo.core import geometry as G
+from eliot_lo.errors import EliotError
+from eliot_lo.model import build_model, load_model_config
+from eliot_lo.model.flow import weighted_horn
+from eliot_lo.model.geometry_torch import dual_quat_to_matrix, quat_to_matrix
+
+FLOW_TINY = dict(
+    input={"num_points": 512, "max_range": None},
+    set_abstraction={"n_key": 64, "radii": [1.0, 2.0], "nsample": [8, 8]},
+    irfe={"mode": "knn", "k": 16, "radius": 3.0, "mlp": [32, 32], "q_points": 256},
+    transformer={"enc_layers": 1, "enc_dim": 32, "enc_heads": 2, "enc_ffn": 64,
+                 "enc_dropout": 0.0, "dec_dim": 32, "dec_n_query": 32},
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def flow_model():
+    torch.manual_seed(0)
+    cfg = load_model_config("small_flow", **FLOW_TINY)
+    return build_model(cfg)
+
+
+def test_weighted_horn_recovers_a_motion_and_ignores_zero_weights(rng):
+    src = torch.from_numpy(rng.normal(0, 10, (3, 200, 3)))
+    q = torch.from_numpy(rng.normal(size=(3, 4)))
+    q = q / q.norm(dim=-1, keepdim=True)
+    R, t = quat_to_matrix(q), torch.from_numpy(rng.normal(size=(3, 3)))
+    dst = src @ R.transpose(1, 2) + t[:, None]
+    w = torch.from_numpy(rng.uniform(0.1, 1.0, (3, 200)))
+    dst[:, :50] += 5.0  # outliers, given weight 0
+    w[:, :50] = 0.0
+    T = weighted_horn(src, dst, w)
+    assert torch.allclose(T[:, :3, :3], R, atol=1e-9) and torch.allclose(T[:, :3, 3], t, atol=1e-9)
+
+
+def test_flow_model_output_and_gradients(flow_model, rng):
+    p, q, dq_gt, _ = rigid_pairs(rng, 2, 512)
+    model = flow_model.train()
+    out = model(p, q)
+    assert out["dq"].shape == (2, 8) and out["q_hat"].shape == (2, 64, 3)
+    assert torch.allclose(out["dq"][:, :4].norm(dim=-1), torch.ones(2), atol=1e-5)
+    assert model.decoder is None and model.query_proj is None  # the Kabsch head reads the encoder
+    loss = (out["dq"] - dq_gt).norm(dim=-1).mean() + (out["q_hat"] - p[..., :64, :3]).norm(dim=-1).mean()
+    model.zero_grad()
+    loss.backward()
+    dead = [n for n, prm in model.named_parameters() if prm.grad is None or not torch.isfinite(prm.grad).all()
+            or prm.grad.abs().sum() == 0]
+    assert not dead, dead
+
+
+def test_flow_cached_sequential_path_equals_uncached(flow_model, rng):
+    p, q, _, _ = rigid_pairs(rng, 1, 512)
+    model = flow_model.eval()
+    with torch.no_grad():
+        full = model(p, q)["dq"]
+        cached = model.forward_features(model.encode(p), model.encode(q))["dq"]
+    assert torch.allclose(full, cached, atol=1e-6)
+
+
+def test_flow_model_fits_rigid_pairs(rng):
+    """A few hundred steps on 8 rigid pairs: the Kabsch pose comes within a few cm."""
+    from eliot_lo.train.module import correspondence_loss
+    from eliot_lo.model.losses import dual_quat_loss
+
+    torch.manual_seed(0)
+    model = build_model(load_model_config("small_flow", **FLOW_TINY)).train()
+    p, q, dq_gt, T = rigid_pairs(rng, 8, 512)
+    T_t = torch.from_numpy(T).float()
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
+    for _ in range(150):
+        out = model(p, q)
+        loss = dual_quat_loss(out["dq"], dq_gt, w_r=10.0)["loss"]
+        loss = loss + correspondence_loss(out["q_hat"], out["keypoints_p"], out["valid"], T_t, 1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        T_pred = dual_quat_to_matrix(model(p, q)["dq"]).double().numpy()
+    err = np.linalg.norm(T_pred[:, :3, 3] - T[:, :3, 3], axis=1)
+    assert err.max() < 0.05, err
+
+
+@pytest.mark.parametrize(
+    ("over", "field"),
+    [({"irfe": {"mode": "nearest"}}, "irfe.mode"), ({"head": {"kind": "svd"}}, "head.kind")],
+)
+def test_unknown_modes_name_the_field(over, field):
+    with pytest.raises(EliotError, match=field):
+        load_model_config("small", **over)
+
+
+def test_kabsch_head_needs_the_knn_embedding():
+    with pytest.raises(EliotError, match="kabsch.*knn"):
+        load_model_config("small", head={"kind": "kabsch"})
+
+
+def test_weights_of_another_irfe_mode_are_refused(tmp_path, flow_model):
+    from eliot_lo.model.serialization import load_weights, save_weights
+
+    other = load_model_config("small_flow", **{**FLOW_TINY, "irfe": {"mode": "fps_pairing"},
+                                              "head": {"kind": "regression", "pn": [32, 64],
+                                                       "fc": [64, 8]}})  # fmt: skip
+    path = save_weights(flow_model, other, tmp_path / "w.safetensors")  # config lies about the mode
+    with pytest.raises(EliotError, match="do not match the model config") as err:
+        load_weights(path)
+    assert "w.safetensors" in str(err.value)
+
+
+def test_simulated_labels_register_the_scans(tmp_path):
+    """The training labels are right: T_P_Q applied to Q's above-ground points brings them
+    closer to P's points; its inverse moves them away."""
+    from scipy.spatial import cKDTree
+
+    from eliot_lo.io.kitti import KittiSequence
+    from eliot_lo.sim import simulate_sequence
+    from eliot_lo.sim.trajectory import load_trajectory
+
+    try:
+        traj = load_trajectory("07", frames=range(20, 23))
+    except EliotError as exc:  # pragma: no cover - without the KITTI ground truth
+        pytest.skip(str(exc))
+    simulate_sequence(tmp_path, "07", *traj)
+    seq = KittiSequence(tmp_path, "07")
+    P, Q = seq[0][:, :3], seq[2][:, :3]
+    T = G.relative(seq.T_world_lidar[0], seq.T_world_lidar[2])  # T_P_Q
+    q = Q[Q[:, 2] > -1.2]
+    tree = cKDTree(P)
+
+    def mean_nn(T_a):
+        return float(tree.query(G.transform_points(T_a, q))[0].mean())
+
+    assert mean_nn(T) < 0.8 * mean_nn(np.eye(4)) and mean_nn(G.inverse(T)) > mean_nn(np.eye(4))
