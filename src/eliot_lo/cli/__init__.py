@@ -6,12 +6,22 @@ keeps heavy imports (torch, matplotlib, Lightning) inside its body so ``--help``
 stderr and the error's exit code (2), with no traceback; so does an ``OSError`` that a
 command did not foresee (``eliot: error: FILE: reason``). Output paths are checked before
 any work by :mod:`eliot_lo.cli._paths`.
+
+Signals. SIGINT and SIGTERM are handled alike: the running command is interrupted with
+:class:`Terminated` (a ``KeyboardInterrupt``), so every ``finally`` / ``except
+BaseException`` cleanup runs and removes the command's temporary output folder; then one
+line is printed and the exit code is 130 (SIGINT) or 143 (SIGTERM, 128 + 15), as a shell
+reports a process killed by that signal. Training keeps its last complete checkpoint (they
+are written atomically). Warnings are printed as one line each, ``eliot: warning: ...``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import signal
 import sys
+import warnings
 
 import typer
 
@@ -26,9 +36,30 @@ app = typer.Typer(
 )
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from eliot_lo import __version__
+
+        typer.echo(f"eliot-lo {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
     """ELiOT learned LiDAR odometry: simulate, train, run, evaluate, compare."""
+
+
+class Terminated(KeyboardInterrupt):
+    """Raised in the main thread when the process receives SIGTERM (handled like Ctrl-C)."""
+
+
+#: exit code of a command stopped by SIGTERM (128 + 15, what a shell reports)
+EXIT_SIGTERM = 128 + signal.SIGTERM
+EXIT_SIGINT = 128 + signal.SIGINT
 
 
 # command name -> module under eliot_lo.cli exposing a function of the same name
@@ -52,8 +83,15 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:  # pragma: no cover - older typer
         from click.exceptions import ClickException
 
+    received: list[int] = []  # the signals that interrupted the command
     try:
-        rv = app(args=argv, standalone_mode=False)
+        try:
+            with _signals_interrupt(received), _one_line_warnings():
+                rv = app(args=argv, standalone_mode=False)
+        except BaseException:
+            if received:  # whatever the interrupted code turned the interrupt into
+                return _interrupted(received[0], argv)
+            raise
     except EliotError as exc:
         print(f"eliot: error: {exc}", file=sys.stderr)
         return _exit(exc.exit_code, argv)
@@ -63,14 +101,63 @@ def main(argv: list[str] | None = None) -> int:
     except ClickException as exc:
         exc.show()
         return _exit(exc.exit_code, argv)
-    except typer.Abort:
-        print("eliot: aborted", file=sys.stderr)
-        return _exit(130, argv)
-    except KeyboardInterrupt:
-        print("eliot: interrupted", file=sys.stderr)
-        return _exit(130, argv)
+    except (KeyboardInterrupt, typer.Abort):
+        return _interrupted(signal.SIGINT, argv)
+    if received:  # a command that caught the interrupt and returned
+        return _interrupted(received[0], argv)
     code = rv if isinstance(rv, int) else 0
     return _exit(code, argv)
+
+
+def _interrupted(signum: int, argv: list[str] | None) -> int:
+    if signum == signal.SIGTERM:
+        print("eliot: terminated (SIGTERM)", file=sys.stderr)
+        return _exit(EXIT_SIGTERM, argv)
+    print("eliot: interrupted", file=sys.stderr)
+    return _exit(EXIT_SIGINT, argv)
+
+
+@contextlib.contextmanager
+def _signals_interrupt(received: list[int]):
+    """SIGTERM raises :class:`Terminated` in the main thread (like SIGINT's
+    ``KeyboardInterrupt``); the previous handlers are restored afterwards. ``received``
+    records the signals, so the exit code is right even when the interrupted code reports
+    the interrupt otherwise (Lightning turns it into ``sys.exit(1)``)."""
+    def on_sigterm(signum, frame):
+        received.append(signal.SIGTERM)
+        raise Terminated()
+
+    def on_sigint(signum, frame):
+        received.append(signal.SIGINT)
+        raise KeyboardInterrupt()
+
+    try:
+        previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_sigterm)}
+        if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+            previous[signal.SIGINT] = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread: signals stay as they are
+        yield
+        return
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
+def _one_line_warnings():
+    """Warnings (an unnamed intensity field, ...) as ``eliot: warning: MESSAGE`` lines."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        print(f"eliot: warning: {text}", file=sys.stderr if file is None else file)
+
+    before = warnings.showwarning
+    warnings.showwarning = show
+    try:
+        yield
+    finally:
+        warnings.showwarning = before
 
 
 def _os_error_message(exc: OSError) -> str:

@@ -5,6 +5,9 @@ the destination and renamed onto it with ``os.replace`` only once it is complete
 or a bad input never leaves a truncated file behind. ``tempfile`` creates private files
 (0600) and folders (0700); the results are then given the permissions a plain ``open`` /
 ``mkdir`` would have (0666 / 0777 minus the umask), so shared datasets stay readable.
+
+An ``OSError`` while writing names the destination the caller asked for, never the hidden
+temporary file or folder (which the user has never heard of).
 """
 
 from __future__ import annotations
@@ -28,6 +31,18 @@ def current_umask() -> int:
 
 
 @contextlib.contextmanager
+def _naming(path: Path) -> Iterator[None]:
+    """Re-raise an ``OSError`` about a hidden temporary name as one about ``path``."""
+    try:
+        yield
+    except OSError as exc:
+        name = Path(str(exc.filename)).name if exc.filename is not None else ""
+        if exc.filename is None or not name.startswith("."):
+            raise
+        raise type(exc)(exc.errno, exc.strerror, str(path)) from exc
+
+
+@contextlib.contextmanager
 def atomic_open(path: str | Path, *, fsync: bool = False) -> Iterator[BinaryIO]:
     """Open a temporary binary file that replaces ``path`` when the ``with`` block succeeds.
 
@@ -36,15 +51,18 @@ def atomic_open(path: str | Path, *, fsync: bool = False) -> Iterator[BinaryIO]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with _naming(path):
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
             yield fh
             if fsync:
-                fh.flush()
-                os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~current_umask())
-        os.replace(tmp, path)
+                with _naming(path):
+                    fh.flush()
+                    os.fsync(fh.fileno())
+        with _naming(path):
+            os.chmod(tmp, 0o666 & ~current_umask())
+            os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
@@ -62,12 +80,14 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def make_temp_dir(parent: str | Path, prefix: str) -> Path:
+def make_temp_dir(parent: str | Path, prefix: str, *, dest: str | Path | None = None) -> Path:
     """A new hidden temporary folder in ``parent`` with the umask's permissions.
 
-    Fill it, then ``os.replace`` it onto the destination folder.
+    Fill it, then ``os.replace`` it onto the destination folder ``dest`` (named in errors;
+    default ``parent``).
     """
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    with _naming(Path(parent) if dest is None else Path(dest)):
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     os.chmod(tmp, 0o777 & ~current_umask())
     return tmp
 
@@ -82,12 +102,15 @@ def replace_dir(src: str | Path, dest: str | Path) -> Path:
     """
     src, dest = Path(src), Path(dest)
     if not dest.exists():
-        os.replace(src, dest)
+        with _naming(dest):
+            os.replace(src, dest)
         return dest
-    old = make_temp_dir(dest.parent, f".{dest.name}.old-")
-    os.replace(dest, old / dest.name)
+    old = make_temp_dir(dest.parent, f".{dest.name}.old-", dest=dest)
+    with _naming(dest):
+        os.replace(dest, old / dest.name)
     try:
-        os.replace(src, dest)
+        with _naming(dest):
+            os.replace(src, dest)
     except OSError:
         os.replace(old / dest.name, dest)  # put the old folder back
         raise
