@@ -12,6 +12,8 @@ from typing import Annotated
 
 import typer
 
+from eliot_lo.cli._options import THREADS_HELP
+
 
 def benchmark(
     data: Annotated[Path, typer.Option("--data", "-d", help="KITTI odometry root with ground truth.")],
@@ -29,11 +31,13 @@ def benchmark(
         bool, typer.Option("--overwrite", help="Replace existing results folders OUT/METHOD/SEQ.")
     ] = False,
     device: Annotated[str | None, typer.Option("--device", help="Device of the learned methods.")] = None,
+    threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress bars.")] = True,
 ) -> int:
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
 
+    from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir, check_output_file
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry import LEARNED_METHODS
@@ -47,15 +51,20 @@ def benchmark(
     for name, value in options.items():
         if not isinstance(value, dict):
             raise EliotError(f"settings of method {name!r} must be a mapping", path=config)
+    names = [m.strip().lower().replace("-", "_") for m in parse_list(methods)]
     if device is not None:
-        for m in parse_list(methods):
+        for m in names:
             if m in LEARNED_METHODS:
                 options.setdefault(m, {})["device"] = device
+    n_threads = resolve_threads(threads)
+    for m in names:
+        options[m] = method_thread_options(m, n_threads, options.get(m, {}), override=threads is not None)
     console = Console(stderr=True)
-    report = run_benchmark(
-        data, sequences, methods, weights=weights, max_frames=max_frames, method_options=options,
-        out_dir=out, overwrite=overwrite, progress=progress, console=console,
-    )
+    with torch_threads(n_threads, needed=any(m in LEARNED_METHODS for m in names)):
+        report = run_benchmark(
+            data, sequences, methods, weights=weights, max_frames=max_frames, method_options=options,
+            out_dir=out, overwrite=overwrite, progress=progress, console=console,
+        )
     out = Console()
     if not out.is_terminal:  # a file or a pipe: do not squeeze the table into 80 columns
         out = Console(width=200)

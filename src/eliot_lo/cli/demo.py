@@ -1,13 +1,16 @@
 """``eliot demo``: the whole pipeline on built-in data, in about a minute on a laptop CPU.
 
 1. simulate a KITTI-like 64-beam sequence along KITTI 07's real trajectory (or a random
-   drive when the KITTI ground truth is not next to the checkout);
+   drive when the KITTI ground truth is not next to the checkout), frames ``--frames A:B``
+   of it (the same meaning as in ``eliot simulate``);
 2. run every selected odometry method over it, frame by frame, with the same pipeline as
-   ``eliot odometry`` (ELiOT too, when weights are given or shipped with the package);
+   ``eliot odometry``, plus ELiOT (``eliot``, ``eliot_gicp``) with ``--weights`` or the
+   weights shipped with the package, unless ``--no-learned``;
 3. score each with the KITTI devkit metric and print the paper's Table II layout.
 
-Everything lands in ``--out``: ``data/`` (the KITTI layout), ``results/METHOD/SEQ/`` (poses,
-timings, metrics, plots) and ``table.json`` / ``table.md``.
+The simulated sequence keeps the id of the trajectory it follows (``07``; ``00`` for a
+random drive or a poses file). Everything lands in ``--out``: ``data/`` (the KITTI layout),
+``results/METHOD/SEQ/`` (poses, timings, metrics, plots) and ``table.json`` / ``table.md``.
 """
 
 from __future__ import annotations
@@ -16,6 +19,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from eliot_lo.cli._options import THREADS_HELP
 
 DEFAULT_METHODS = "gicp,icp_pt2pl,icp_pt2pt,kiss_icp"
 
@@ -32,57 +37,93 @@ def demo(
     trajectory: Annotated[
         str, typer.Option(help="KITTI ground-truth id 00-10, a poses file, 'random', or 'auto' (07, else random).")
     ] = "auto",
-    frames: Annotated[int, typer.Option(min=20, help="Number of frames to simulate (>= ~160 for 100 m segments).")] = 250,
+    frames: Annotated[
+        str, typer.Option(help="Frame range A:B of the trajectory to simulate, as in eliot simulate (~160 frames for 100 m segments).")
+    ] = "0:250",
     methods: Annotated[str, typer.Option(help="Comma-separated odometry methods.")] = DEFAULT_METHODS,
     weights: Annotated[
-        Path | None, typer.Option(help="ELiOT weights (.safetensors); adds 'eliot' and 'eliot_gicp' to the methods.")
+        Path | None,
+        typer.Option(help="ELiOT weights (.safetensors) for 'eliot' and 'eliot_gicp' (default: the shipped CPU demo weights)."),
+    ] = None,
+    learned: Annotated[
+        bool | None,
+        typer.Option(
+            "--learned/--no-learned",
+            help="Also run 'eliot' and 'eliot_gicp' (default: yes when --weights is given or weights are shipped).",
+        ),
     ] = None,
     azimuth_bins: Annotated[int, typer.Option(min=64, help="Azimuth steps per revolution of the simulated 64-beam LiDAR.")] = 1024,
     seed: Annotated[int, typer.Option(help="World and sensor-noise seed.")] = 0,
+    threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
 ) -> None:
     """Simulate a KITTI-like sequence, run odometry methods on it and print the comparison table."""
     from rich.console import Console
 
+    from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
+    from eliot_lo.odometry import LEARNED_METHODS
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
     from eliot_lo.sim import load_trajectory, simulate_sequence
 
     check_output_dir(out, "--out")  # the demo replaces its own data/ and results/ in it
+    if ":" not in frames:
+        raise EliotError(f"--frames {frames!r} must be a range A:B (e.g. 0:250), as in eliot simulate")
+    method_list = parse_list(methods)
+    if learned is False:
+        if weights is not None:
+            raise EliotError("--weights is for the learned methods, which --no-learned leaves out")
+    else:
+        weights = weights if weights is not None else shipped_weights()
+        if weights is None and learned:
+            raise EliotError("no ELiOT weights shipped with this install: pass --weights, or --no-learned")
+    learned = weights is not None
+    if learned:
+        if not Path(weights).is_file():
+            raise EliotError("weights file not found", path=weights)
+        method_list += [m for m in LEARNED_METHODS if m not in method_list]
     console = Console()
     spec = trajectory
     if spec == "auto":
         try:
-            T_world_lidar, times = load_trajectory("07", frames=range(0, frames))
+            T_world_lidar, times = load_trajectory("07", frames=frames)
             spec = "07"
         except EliotError:
-            T_world_lidar, times = load_trajectory("random", frames=range(0, frames), seed=seed)
+            T_world_lidar, times = load_trajectory("random", frames=frames, seed=seed)
             spec = "random"
     else:
-        T_world_lidar, times = load_trajectory(spec, frames=range(0, frames), seed=seed)
+        T_world_lidar, times = load_trajectory(spec, frames=frames, seed=seed)
+    seq = demo_sequence_id(spec)
 
     data_root = out / "data"
-    console.print(f"[bold]1/3[/] simulating {len(T_world_lidar)} frames along trajectory {spec} -> {data_root}")
+    console.print(
+        f"[bold]1/3[/] simulating frames {frames} of trajectory {spec} ({len(T_world_lidar)} frames) "
+        f"-> {data_root}/sequences/{seq}"
+    )
     simulate_sequence(
-        data_root, "00", T_world_lidar, times, azimuth_bins=azimuth_bins, seed=seed, overwrite=True, progress=True
+        data_root, seq, T_world_lidar, times, azimuth_bins=azimuth_bins, seed=seed, overwrite=True, progress=True
     )
 
-    method_list = parse_list(methods)
-    weights = weights if weights is not None else shipped_weights()
-    if weights is not None:
-        if not Path(weights).is_file():
-            raise EliotError("weights file not found", path=weights)
-        method_list += [m for m in ("eliot", "eliot_gicp") if m not in method_list]
-    console.print(f"[bold]2/3[/] running {', '.join(method_list)}" + (f" (ELiOT weights: {weights})" if weights else ""))
-    report = run_benchmark(
-        data_root, ["00"], method_list, weights=weights, out_dir=out / "results", overwrite=True,
-        progress=True, console=console,
-    )
+    console.print(f"[bold]2/3[/] running {', '.join(method_list)}" + (f" (ELiOT weights: {weights})" if learned else ""))
+    n_threads = resolve_threads(threads)
+    options = {m: method_thread_options(m, n_threads, {}, override=True) for m in method_list}
+    with torch_threads(n_threads, needed=learned):
+        report = run_benchmark(
+            data_root, [seq], method_list, weights=weights, method_options=options, out_dir=out / "results",
+            overwrite=True, progress=True, console=console,
+        )
 
     console.print("[bold]3/3[/] KITTI devkit metric (t_rel %, r_rel deg/100 m), speed on this machine")
-    console.print(report.table(title=f"eliot demo: simulated 64-beam sequence along trajectory {spec}"))
+    console.print(report.table(title=f"eliot demo: simulated 64-beam sequence {seq} along trajectory {spec}"))
     report.save_json(out / "table.json")
     from eliot_lo.io.kitti import atomic_write_text
 
     atomic_write_text(out / "table.md", report.to_markdown())
-    console.print(f"results in {out}/ (table.json, table.md, results/METHOD/00/)")
+    console.print(f"results in {out}/ (table.json, table.md, results/METHOD/{seq}/)")
+
+
+def demo_sequence_id(spec: str) -> str:
+    """The id of the simulated sequence: the KITTI id it follows (``7`` -> ``07``), else ``00``
+    (the rule of ``eliot simulate``)."""
+    text = str(spec).strip()
+    return f"{int(text):02d}" if text.isdigit() and len(text) <= 2 else "00"

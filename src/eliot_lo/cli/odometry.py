@@ -1,9 +1,10 @@
 """``eliot odometry DATA --method M --out DIR``: run one method, write a results folder.
 
-DATA is a KITTI odometry root (with ``--sequence``), a KITTI sequence folder, a folder of
-``.bin`` / ``.pcd`` / ``.ply`` scans, or a ROS 1 ``.bag`` / ROS 2 bag folder with
-PointCloud2 scans (``--topic``). The results folder is described in
-:mod:`eliot_lo.odometry.pipeline`.
+DATA is a KITTI odometry root (with ``--sequence``), a KITTI sequence folder or its
+``velodyne/`` folder, a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans, or a ROS 1 ``.bag`` /
+ROS 2 bag folder with PointCloud2 scans (``--topic``). The results folder is described in
+:mod:`eliot_lo.odometry.pipeline`. ``--threads`` and ``--frames`` are described in
+:mod:`eliot_lo.cli._options`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from eliot_lo.cli._options import FRAMES_HELP, THREADS_HELP
 
 
 def odometry(
@@ -25,7 +28,12 @@ def odometry(
     sequence: Annotated[str | None, typer.Option("--sequence", "-s", help="Sequence id of a KITTI root, e.g. 07.")] = None,
     topic: Annotated[str | None, typer.Option("--topic", "-t", help="PointCloud2 topic of a bag (default: the only one).")] = None,
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML/JSON file with the method's settings.")] = None,
-    max_frames: Annotated[int | None, typer.Option("--max-frames", help="Only the first N frames.")] = None,
+    frames: Annotated[str | None, typer.Option("--frames", "-f", help=FRAMES_HELP)] = None,
+    max_frames: Annotated[int | None, typer.Option("--max-frames", min=1, help="Only the first N frames (of --frames).")] = None,
+    max_skipped: Annotated[
+        float, typer.Option("--max-skipped", min=0.0, max=1.0, help="Give up when more than this share of frames is unusable.")
+    ] = 0.5,
+    threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
     device: Annotated[str | None, typer.Option("--device", help="eliot: auto, cpu, cuda, cuda:1 ...")] = None,
     batch_size: Annotated[int, typer.Option("--batch-size", help="eliot: scans per batch (offline batched mode).")] = 1,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG figures when ground truth exists.")] = True,
@@ -34,6 +42,7 @@ def odometry(
     """Run LiDAR odometry with one method and write poses, config, timings, metrics and plots."""
     from rich.console import Console
 
+    from eliot_lo.cli._options import frame_range, method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry import LEARNED_METHODS, make_estimator
@@ -54,19 +63,33 @@ def odometry(
             options["batch_size"] = batch_size
     elif weights is not None or device is not None:
         raise EliotError(f"--weights / --device are for the learned methods ({', '.join(LEARNED_METHODS)}), not {key}")
+    n_threads = resolve_threads(threads)
+    options = method_thread_options(key, n_threads, options, override=threads is not None)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
-    estimator = make_estimator(key, **options)
-    console = Console(stderr=True)
-    pipe = OdometryPipeline(
-        dataset, estimator, out, max_frames=max_frames, overwrite=overwrite,
-        progress=progress, plots=plots, console=console,
-        run_config={"command": {"data": str(data), "method": key, "sequence": sequence, "topic": topic}},
-    )
-    res = pipe.run()
+    try:
+        selection = frame_range(frames, len(dataset)) or range(len(dataset))
+        with torch_threads(n_threads, needed=key in LEARNED_METHODS):
+            estimator = make_estimator(key, **options)
+            pipe = OdometryPipeline(
+                dataset, estimator, out, start=selection.start,
+                max_frames=min(len(selection), max_frames or len(selection)), max_skipped=max_skipped,
+                overwrite=overwrite, progress=progress, plots=plots, console=Console(stderr=True),
+                run_config={"command": {
+                    "data": str(data), "method": key, "sequence": sequence, "topic": topic,
+                    "frames": frames, "max_frames": max_frames, "threads": n_threads,
+                }},
+            )
+            res = pipe.run()
+    finally:
+        close = getattr(dataset, "close", None)
+        if close is not None:
+            close()
     out_console = Console(soft_wrap=True)  # one summary line, also in a pipe or a log file
     line = f"{estimator.name}: {len(res.poses)} frames, {res.ms_per_frame:.1f} ms/frame ({res.hz:.1f} Hz)"
     if res.skipped.any():
         line += f", {int(res.skipped.sum())} skipped"
+    if res.failed is not None and res.failed.any():
+        line += f", {int(res.failed.sum())} failed"
     summary = res.metrics.get("summary")
     if summary:
         def f(x, unit):
@@ -74,11 +97,8 @@ def odometry(
 
         line += (
             f"; t_rel {f(summary['t_rel'], ' %')}, r_rel {f(summary['r_rel'], ' deg/100m')}, "
-            f"ATE {f(summary['ate_rmse'], ' m')} ({summary['segments']} segments)"
+            f"ATE after SE(3) alignment {f(summary['ate_rmse'], ' m')} ({summary['segments']} segments)"
         )
     out_console.print(line, highlight=False)
     out_console.print(f"results: {out}", highlight=False)
-    close = getattr(dataset, "close", None)
-    if close is not None:
-        close()
     return 0

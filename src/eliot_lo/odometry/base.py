@@ -11,8 +11,8 @@ RA-L 2023): scans go in one at a time, poses come out::
 What the base class does for every method, so that the methods only implement the
 registration itself (:meth:`Estimator._register`):
 
-* validation of the input scan (shape ``(N, 4)``, finite values after dropping non-finite
-  rows, enough points), raising :class:`~eliot_lo.errors.EliotError`;
+* validation of the input scan (:func:`as_scan`: shape ``(N, 4)``, non-finite rows
+  dropped, physical coordinates, enough points), raising :class:`~eliot_lo.errors.EliotError`;
 * the first frame defines the world: ``T_world_lidar_0 = I``;
 * the constant-velocity prediction ``T_world_pred = T_world_{k-1} @ T_{k-2}_{k-1}`` handed
   to the method as its initial guess (the motion model of KISS-ICP and of most
@@ -32,7 +32,13 @@ import numpy as np
 from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
 
-__all__ = ["Estimator", "FrameToFrameEstimator", "as_scan"]
+__all__ = ["MAX_COORDINATE", "Estimator", "FrameToFrameEstimator", "as_scan"]
+
+#: m; a LiDAR point farther than this along any axis is not a measurement. No LiDAR ranges
+#: 10 km (automotive sensors: 100-300 m, long-range ones ~1 km); such values come from a
+#: damaged file, a wrong format or dtype, or random bytes. It also keeps small_gicp's 21-bit
+#: voxel coordinates in range down to 1 cm voxels (2^20 x 0.01 m = 10.5 km).
+MAX_COORDINATE = 1.0e4
 
 
 def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> np.ndarray:
@@ -40,7 +46,10 @@ def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> n
 
     Accepts ``(N, 3)`` (intensity set to 0) or ``(N, 4)`` arrays of any real dtype. Rows with
     NaN/Inf (the "no return" points of organised clouds) are dropped. Raises
-    :class:`EliotError` when the shape is wrong or fewer than ``min_points`` remain.
+    :class:`EliotError` when the shape is wrong, when any point lies farther than
+    :data:`MAX_COORDINATE` from the sensor along an axis (not a LiDAR scan: the whole scan
+    is rejected rather than the absurd points quietly dropped), or when fewer than
+    ``min_points`` remain.
     """
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] not in (3, 4):
@@ -53,6 +62,12 @@ def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> n
     finite = np.isfinite(pts).all(axis=1)
     if not finite.all():
         pts = pts[finite]
+    absurd = int(np.count_nonzero(np.abs(pts[:, :3]).max(axis=1, initial=0.0) > MAX_COORDINATE))
+    if absurd:
+        raise EliotError(
+            f"{what}: {absurd} of {len(pts)} points lie beyond {MAX_COORDINATE:g} m "
+            "(not a LiDAR scan: a damaged file, or the wrong format or dtype?)"
+        )
     if len(pts) < min_points:
         raise EliotError(f"{what} has {len(pts)} valid points, at least {min_points} needed")
     return pts

@@ -102,7 +102,10 @@ class BenchmarkReport:
 
         header, rows = self.rows()
         title = title or "t_rel [%] / r_rel [deg/100 m] (KITTI devkit, pooled average), speed on this machine"
-        t = Table(title=escape(title), box=box.SIMPLE_HEAD)
+        t = Table(
+            title=escape(title), box=box.SIMPLE_HEAD,
+            caption="ATE: position RMSE after SE(3) alignment, mean over the sequences",
+        )
         for k, h in enumerate(header):
             if k == 0:
                 t.add_column(h, justify="left", no_wrap=True)

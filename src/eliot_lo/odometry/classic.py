@@ -29,6 +29,34 @@ Choices the paper leaves open, all settings of :class:`ClassicConfig`: the voxel
 normals/covariances (20), the iteration cap and convergence thresholds, the range crop, and
 the initial guess (constant velocity, as in KISS-ICP and small_gicp's odometry example).
 
+Tuning against small_gicp's own defaults. ``small_gicp.align(target, source)`` (raw points)
+uses the same voxel size (0.25 m), correspondence distance (1 m) and convergence thresholds,
+but 10 neighbours for the covariances and 20 iterations. Measured on simulated HDL-64 scans
+(1024 columns; ``eliot_lo.sim``), one thread:
+
+==========================  ===============================  ==================================
+setting                     156 pairs of 07/08/09/10 (40     simulated 07 frames 0-249 (the
+                            frames each), mean per-pair      demo): t_rel % / r_rel deg/100 m
+                            error, identity guess             / RPE rot deg
+==========================  ===============================  ==================================
+ours, 20 neighbours         4.5 mm / 0.019 deg               0.17 / 0.22 / 0.020
+15 neighbours               4.1 mm / 0.018 deg               0.25 / 0.28 / 0.023
+10 neighbours (= align())   4.0 mm / 0.021 deg               0.41 / 0.42 / 0.032
+``small_gicp.align()``      4.1 mm / 0.021 deg               -
+==========================  ===============================  ==================================
+
+20 iterations give the same results as 30 (every pair converges before 20); 30 stays as a
+cap. 20 neighbours halve the drift of 10 over a sequence at the same per-pair translation,
+so they stay the default. (On one real KITTI pair, 10 neighbours were reported better, 7.0
+vs 8.8 mm and 0.33 vs 0.68 deg; no real scans are available here to repeat that over a
+sequence: pass ``num_neighbors=10`` to use small_gicp's value.) ``tests/test_odometry_defaults.py``
+holds the defaults on a simulated pair with known motion. ICP point-to-plane keeps 20
+neighbours for its normals (10 give the same drift on simulated 07: 1.0 vs 0.97 % t_rel).
+
+Scans that cannot be registered are refused with :class:`~eliot_lo.errors.EliotError`
+before they reach the backend (which would print a warning per point): fewer than
+``min_voxels`` points after the voxel downsampling.
+
 ``kiss_icp`` wraps the ``kiss-icp`` package (Vizzo et al., RA-L 2023): point-to-point ICP
 against a local voxel map with an adaptive threshold, configured through its own
 ``KISSConfig``.
@@ -74,10 +102,13 @@ class ClassicConfig(BaseModel):
     max_iterations: int = Field(30, ge=1)
     rotation_epsilon: float = Field(0.1 * np.pi / 180.0, gt=0, description="rad, convergence")
     translation_epsilon: float = Field(1e-3, gt=0, description="m, convergence")
-    num_threads: int = Field(1, ge=1)
+    num_threads: int = Field(1, ge=1, description="backend threads (eliot odometry --threads)")
     min_range: float = Field(0.0, ge=0, description="m; closer points are dropped")
     max_range: float | None = Field(None, gt=0, description="m; farther points are dropped (None: keep)")
     initial_guess: Literal["constant_velocity", "identity"] = "constant_velocity"
+    min_voxels: int = Field(
+        100, ge=1, description="fewer points after voxel downsampling: the scan is refused (too small to register)"
+    )
     min_inliers: int = Field(
         10, ge=0, description="fewer inlier correspondences: the registration failed, the guess is kept"
     )
@@ -143,28 +174,40 @@ class PairRegistration:
         pts = crop_range(points, self.cfg.min_range, self.cfg.max_range)
         return np.ascontiguousarray(pts[:, :3], dtype=np.float64)
 
+    def _check_size(self, n: int, what: str) -> None:
+        if n < self.cfg.min_voxels:
+            raise EliotError(
+                f"scan has {n} points {what}, at least {self.cfg.min_voxels} needed to register it (min_voxels)"
+            )
+
     def _prepare(self, xyz: np.ndarray) -> tuple[Any, Any]:
         cfg = self.cfg
+        self._check_size(len(xyz), "in range")
+        voxels = f"after {cfg.downsampling_resolution:g} m voxel downsampling"
         if cfg.backend == "open3d":
             import open3d as o3d
 
             pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
             pcd = pcd.voxel_down_sample(cfg.downsampling_resolution)
+            self._check_size(len(pcd.points), voxels)
             if cfg.registration != "ICP":
                 pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(cfg.num_neighbors))
             if cfg.registration == "GICP":
                 pcd.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(cfg.num_neighbors))
             return pcd, None
-        if not cfg.reuse_target:
-            return xyz, None
         import small_gicp
 
-        return small_gicp.preprocess_points(
+        if not cfg.reuse_target:
+            self._check_size(small_gicp.voxelgrid_sampling(xyz, cfg.downsampling_resolution).size(), voxels)
+            return xyz, None
+        cloud, tree = small_gicp.preprocess_points(
             xyz,
             downsampling_resolution=cfg.downsampling_resolution,
             num_neighbors=cfg.num_neighbors,
             num_threads=cfg.num_threads,
         )
+        self._check_size(cloud.size(), voxels)
+        return cloud, tree
 
     def set_target(self, points: np.ndarray) -> None:
         self._target, self._target_tree = self._prepare(self._xyz(points))

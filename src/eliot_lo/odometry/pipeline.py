@@ -8,20 +8,35 @@ implement it): ``len(ds)``, ``ds[i] -> (N, 4) float32``, and optionally ``timest
 ``calib`` (with ``Tr`` = ``T_cam0_velo``, or ``None``) and ``sequence_id``.
 
 A frame that cannot be read (the reader raises :class:`~eliot_lo.errors.EliotError` or
-``OSError``) or that has too few valid points is reported, skipped, and its pose carried
-forward by constant velocity (:meth:`Estimator.skip_frame`); it is flagged ``skipped`` in
-``frames.csv`` and listed in ``metrics.json``.
+``OSError``), that is not a plausible scan (:func:`~eliot_lo.odometry.base.as_scan`:
+coordinates beyond :data:`~eliot_lo.odometry.base.MAX_COORDINATE`, too few points) or that
+the method rejects is reported naming its file, skipped, and its pose carried forward by
+constant velocity (:meth:`Estimator.skip_frame`); it is flagged ``skipped`` in
+``frames.csv`` and listed in ``metrics.json``. A registration that the method itself gave
+up on (small_gicp: too few inliers, a divergence; the constant-velocity guess is kept) is
+flagged ``failed``.
 
-The results folder::
+Hopeless input is an error (:class:`~eliot_lo.errors.EliotError`, nothing written): fewer
+than 2 frames, more than ``max_skipped`` (default 50 %) of the frames skipped (the run stops
+as soon as that share is passed), or not one pair of frames registered.
 
-    poses_kitti.txt   KITTI poses text, camera frame when a calibration is known (the
-                      devkit's file), else the LiDAR frame (config.yaml says which)
-    poses_tum.txt     TUM text (timestamp tx ty tz qx qy qz qw), LiDAR frame T_world_lidar
-    poses.npy         (N, 4, 4) float64 T_world_lidar
-    config.yaml       method settings, dataset, pipeline settings, package versions
-    frames.csv        frame, timestamp, time_ms (registration only, I/O excluded), status, message
+The results folder (frames: ``T_world_lidar`` is the LiDAR frame of the first scan; the
+camera frame is KITTI's left grey camera, ``P = Tr T_world_lidar inv(Tr)``; the same data
+gives the same files however it is addressed: a KITTI root with ``--sequence``, the sequence
+folder or its ``velodyne/`` folder)::
+
+    poses_kitti.txt   KITTI poses text: camera frame when a calibration (calib.txt) is known,
+                      the devkit's file; else the LiDAR frame. config.yaml ``output_frames``
+                      says which
+    poses_tum.txt     TUM text (timestamp tx ty tz qx qy qz qw), always the LiDAR frame
+    poses.npy         (N, 4, 4) float64 T_world_lidar, always the LiDAR frame
+    config.yaml       method settings, dataset (with the frame range), pipeline settings,
+                      output_frames, package versions
+    frames.csv        frame (index in the dataset), timestamp, time_ms (registration only, I/O
+                      excluded), status (ok, skipped, failed), message
     metrics.json      timing (ms/frame, Hz) and, with ground truth, the KITTI metric (t_rel,
-                      r_rel, ATE, RPE) from eliot_lo.core.metrics, in the devkit's frame
+                      r_rel, ATE after SE(3) alignment, RPE) from eliot_lo.core.metrics, in the
+                      devkit's frame
     trajectory.png    top view, estimate vs ground truth (with ground truth; the estimate, which
                       starts at the identity, is drawn from the ground truth's first pose)
     errors.png        the devkit's error curves (when the path has >= 100 m segments)
@@ -51,7 +66,18 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import make_temp_dir, replace_dir
 from eliot_lo.odometry.base import Estimator, as_scan
 
-__all__ = ["OdometryPipeline", "OdometryResult", "check_results_dir", "evaluate_poses", "open_dataset"]
+__all__ = [
+    "DEFAULT_MAX_SKIPPED",
+    "OdometryPipeline",
+    "OdometryResult",
+    "check_results_dir",
+    "evaluate_poses",
+    "open_dataset",
+    "output_frames",
+]
+
+#: default largest share of skipped frames before a run is given up as hopeless
+DEFAULT_MAX_SKIPPED = 0.5
 
 
 @dataclass
@@ -62,7 +88,8 @@ class OdometryResult:
     timestamps: np.ndarray  # (N,) s
     time_ms: np.ndarray  # (N,) registration time per frame
     skipped: np.ndarray  # (N,) bool
-    messages: dict[int, str] = field(default_factory=dict)
+    messages: dict[int, str] = field(default_factory=dict)  # run index -> why skipped / failed
+    failed: np.ndarray | None = None  # (N,) bool: the method gave up, its guess was kept
     metrics: dict[str, Any] = field(default_factory=dict)
     out_dir: Path | None = None
 
@@ -122,6 +149,12 @@ def evaluate_poses(
     return report.to_dict(), gt, est
 
 
+def output_frames(calib: Any) -> dict[str, str]:
+    """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``)."""
+    kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if calib is not None else "lidar (T_world_lidar)"
+    return {"poses_kitti.txt": kitti, "poses_tum.txt": "lidar (T_world_lidar)", "poses.npy": "lidar (T_world_lidar)"}
+
+
 def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
     """Raise :class:`EliotError` unless ``path`` can become a results folder: it must not
     be a file, and an existing non-empty folder needs ``overwrite`` (it is then replaced)."""
@@ -136,7 +169,9 @@ def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
 class OdometryPipeline:
     """Run ``estimator`` over ``dataset`` and write the results folder to ``out_dir``.
 
-    ``max_frames``: first frames only. ``batch_size > 1`` uses the estimator's offline
+    ``start``: first frame (index in the dataset); ``max_frames``: that many frames from
+    ``start`` at most. ``max_skipped``: the largest share of skipped frames (0..1) before the
+    run is given up as hopeless. ``batch_size > 1`` uses the estimator's offline
     batched mode (``register_batch``, ELiOT) when it has one; ``None`` takes the
     estimator's own ``batch_size`` setting. ``progress``: a rich progress bar
     with the running rate in Hz. ``plots``: write PNG figures when ground truth exists.
@@ -150,7 +185,9 @@ class OdometryPipeline:
         estimator: Estimator,
         out_dir: str | Path | None = None,
         *,
+        start: int = 0,
         max_frames: int | None = None,
+        max_skipped: float = DEFAULT_MAX_SKIPPED,
         batch_size: int | None = None,
         progress: bool = True,
         plots: bool = True,
@@ -162,13 +199,24 @@ class OdometryPipeline:
         self.estimator = estimator
         self.out_dir = None if out_dir is None else check_results_dir(out_dir, overwrite=overwrite)
         self.overwrite = overwrite
-        n = len(dataset)
+        where = self._where()
+        total = len(dataset)
+        if total == 0:
+            raise EliotError("the dataset has no frames", path=where)
+        if not 0 <= int(start) < total:
+            raise EliotError(f"first frame {start} is out of range: the dataset has frames 0..{total - 1}", path=where)
+        self.start = int(start)
+        n = total - self.start
         if max_frames is not None:
             if max_frames < 1:
                 raise EliotError(f"max_frames must be >= 1, got {max_frames}")
             n = min(n, int(max_frames))
-        if n == 0:
-            raise EliotError("the dataset has no frames", path=getattr(dataset, "path", None))
+        if n < 2:
+            what = "1 scan" if total == 1 else f"only 1 of its {total} frames selected"
+            raise EliotError(f"{what}: odometry needs at least 2 scans", path=where)
+        if not 0.0 <= float(max_skipped) <= 1.0:
+            raise EliotError(f"max_skipped must be a share between 0 and 1, got {max_skipped}")
+        self.max_skipped = float(max_skipped)
         self.num_frames = n
         if batch_size is None:  # the estimator's own setting (ELiOT's batch_size), else 1
             cfg = getattr(estimator, "cfg", None)
@@ -183,25 +231,63 @@ class OdometryPipeline:
 
     # ------------------------------------------------------------------ reading
 
+    def _where(self) -> Path | None:
+        """The dataset's folder or file, for messages."""
+        where = getattr(self.dataset, "path", None)
+        return None if where is None else Path(where)
+
+    def _scan_file(self, k: int) -> Path | None:
+        """The file of dataset frame ``k`` (KITTI, scan folders), else the dataset (bags)."""
+        scan_path = getattr(self.dataset, "scan_path", None)
+        if scan_path is not None:
+            try:
+                return Path(scan_path(k))
+            except (IndexError, OSError, EliotError):  # pragma: no cover - defensive
+                pass
+        return self._where()
+
+    def _frames(self) -> slice:
+        return slice(self.start, self.start + self.num_frames)
+
     def _timestamps(self) -> np.ndarray:
         t = getattr(self.dataset, "timestamps", None)
         if t is None:
-            return np.arange(self.num_frames, dtype=np.float64) * 0.1
+            return np.arange(self.start, self.start + self.num_frames, dtype=np.float64) * 0.1
         t = np.asarray(t, dtype=np.float64).reshape(-1)
-        if len(t) < self.num_frames:
-            raise EliotError(f"{len(t)} timestamps for {self.num_frames} frames")
-        return t[: self.num_frames]
+        if len(t) < self.start + self.num_frames:
+            raise EliotError(f"{len(t)} timestamps for {self.start + self.num_frames} frames", path=self._where())
+        return t[self._frames()]
 
     def _read(self, i: int) -> tuple[np.ndarray | None, str]:
+        """Scan ``i`` of the run (dataset frame ``start + i``), or ``None`` and why not."""
+        k = self.start + i
         try:
-            pts = as_scan(self.dataset[i], min_points=self.estimator.min_points, what=f"frame {i}")
-        except (EliotError, OSError) as exc:
+            pts = as_scan(self.dataset[k], min_points=self.estimator.min_points, what=f"frame {k}")
+        except EliotError as exc:
+            return None, str(exc if exc.path is not None else EliotError(exc.reason, path=self._scan_file(k)))
+        except OSError as exc:
             return None, str(exc)
         return pts, ""
 
+    def _check_skipped(self, messages: dict[int, str]) -> None:
+        """Give up as soon as more than ``max_skipped`` of the frames are skipped."""
+        n, bad = self.num_frames, len(messages)
+        if bad > self.max_skipped * n:
+            first = messages[min(messages)]
+            raise EliotError(
+                f"{bad} of {n} frames could not be used (more than {self.max_skipped:.0%}; "
+                f"--max-skipped), e.g. {first}",
+                path=self._where(),
+            )
+
     def _report(self, i: int, msg: str) -> None:
+        from rich.markup import escape
+
         console = self._get_console()
-        console.print(f"[yellow]warning:[/] frame {i} skipped (pose carried forward): {msg}", markup=True, highlight=False)
+        console.print(
+            f"[yellow]warning:[/] frame {self.start + i} skipped (pose carried forward): {escape(msg)}",
+            markup=True, highlight=False, soft_wrap=True,
+        )
 
     def _get_console(self):
         if self._console is None:
@@ -221,6 +307,7 @@ class OdometryPipeline:
         n = self.num_frames
         time_ms = np.zeros(n)
         messages: dict[int, str] = {}
+        failed = np.zeros(n, dtype=bool)
         batched = self.batch_size > 1 and hasattr(est, "register_batch")
         # timestamps of datasets that learn them while reading (bags) are read at the end
         stamps_before = self._timestamps()
@@ -252,23 +339,35 @@ class OdometryPipeline:
                     else:
                         try:
                             est.register_frame(pts, float(stamps_before[k]))
+                            failed[k] = _gave_up(est)
                         except EliotError as exc:
-                            messages[k] = str(exc)
-                            self._report(k, str(exc))
+                            msg = str(exc if exc.path is not None else EliotError(exc.reason, path=self._scan_file(self.start + k)))
+                            messages[k] = msg
+                            self._report(k, msg)
                             est.skip_frame(float(stamps_before[k]))
                 dt = (time.perf_counter() - t0) * 1000.0
                 for k in ids:
                     time_ms[k] = dt / len(ids)
                 total_ms += dt
+                self._check_skipped(messages)
                 i = stop
                 done = [k for k in range(stop) if k not in messages]
                 hz = 1000.0 * len(done) / total_ms if total_ms > 0 and done else float("nan")
                 progress.update(task, advance=len(ids), hz=f"{hz:6.1f} Hz" if np.isfinite(hz) else "")
         poses = np.stack(est.poses)
         skipped = np.array(est.skipped, dtype=bool)
+        registered = ~skipped & ~failed
+        if registered.sum() < 2:  # the first registered frame only starts the trajectory
+            raise EliotError(
+                f"no pair of frames could be registered ({int(skipped.sum())} of {n} frames skipped, "
+                f"{int(failed.sum())} registrations failed)",
+                path=self._where(),
+            )
+        for k in np.flatnonzero(failed):
+            messages.setdefault(int(k), "registration failed; the constant-velocity guess was kept")
         result = OdometryResult(
             poses=poses, timestamps=self._timestamps(), time_ms=time_ms, skipped=skipped,
-            messages=messages, out_dir=self.out_dir,
+            messages=messages, failed=failed, out_dir=self.out_dir,
         )
         result.metrics = self._metrics(result)
         if self.out_dir is not None:
@@ -282,13 +381,15 @@ class OdometryPipeline:
         if gt is None:
             return None
         gt = np.asarray(gt, dtype=np.float64)
-        return gt[: self.num_frames] if len(gt) >= self.num_frames else None
+        return gt[self._frames()] if len(gt) >= self.start + self.num_frames else None
 
     def _metrics(self, result: OdometryResult) -> dict[str, Any]:
         metrics: dict[str, Any] = {
             "method": self.estimator.name,
             "frames": int(len(result.poses)),
-            "skipped_frames": [int(k) for k in np.flatnonzero(result.skipped)],
+            "first_frame": self.start,
+            "skipped_frames": [self.start + int(k) for k in np.flatnonzero(result.skipped)],
+            "failed_frames": [self.start + int(k) for k in np.flatnonzero(_failed(result))],
             "timing": {
                 "ms_per_frame": result.ms_per_frame,
                 "hz": result.hz,
@@ -307,6 +408,7 @@ class OdometryPipeline:
                 "r_rel": seq.get("r_rel"),
                 "segments": seq.get("segments", seq.get("num_segments")),
                 "ate_rmse": seq.get("ate_rmse"),
+                "ate_align": "se3",
                 "rpe_trans_rmse": (seq.get("rpe") or {}).get("trans_rmse"),
                 "rpe_rot_rmse": (seq.get("rpe") or {}).get("rot_rmse"),
                 "frame": "camera" if getattr(self.dataset, "calib", None) is not None else "lidar",
@@ -316,7 +418,7 @@ class OdometryPipeline:
     def _write(self, result: OdometryResult) -> None:
         dest = check_results_dir(self.out_dir, overwrite=self.overwrite)  # again: it may have changed
         dest.parent.mkdir(parents=True, exist_ok=True)
-        out = make_temp_dir(dest.parent, f".{dest.name}.tmp-")
+        out = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest)
         try:
             self._write_into(out, result)
             replace_dir(out, dest)
@@ -342,11 +444,16 @@ class OdometryPipeline:
                 "type": type(self.dataset).__name__,
                 "path": str(getattr(self.dataset, "path", getattr(self.dataset, "root", ""))),
                 "sequence": str(getattr(self.dataset, "sequence_id", "")),
+                "first_frame": self.start,
                 "frames": self.num_frames,
                 "has_ground_truth": self._gt() is not None,
             },
-            "pipeline": {"max_frames": self.num_frames, "batch_size": self.batch_size},
+            "pipeline": {
+                "first_frame": self.start, "max_frames": self.num_frames, "batch_size": self.batch_size,
+                "max_skipped": self.max_skipped,
+            },
             "poses_kitti_frame": "camera" if calib is not None else "lidar",
+            "output_frames": output_frames(calib),
             "versions": _versions(),
             **self.run_config,
         }
@@ -354,9 +461,11 @@ class OdometryPipeline:
         text = io.StringIO()
         w = csv.writer(text, lineterminator="\n")
         w.writerow(["frame", "timestamp", "time_ms", "status", "message"])
+        failed = _failed(result)
         for k in range(len(result.poses)):
-            status = "skipped" if result.skipped[k] else "ok"
-            w.writerow([k, f"{result.timestamps[k]:.9f}", f"{result.time_ms[k]:.3f}", status, result.messages.get(k, "")])
+            status = "skipped" if result.skipped[k] else "failed" if failed[k] else "ok"
+            w.writerow([self.start + k, f"{result.timestamps[k]:.9f}", f"{result.time_ms[k]:.3f}", status,
+                        result.messages.get(k, "")])
         atomic_write_text(out / "frames.csv", text.getvalue())
         atomic_write_text(out / "metrics.json", json.dumps(result.metrics, indent=2) + "\n")
         gt = self._gt()
@@ -380,11 +489,22 @@ class OdometryPipeline:
             plot_error_curves({name: errs}, out / "errors.png", title=f"{name} {seq}".strip())
 
 
+def _gave_up(est: Estimator) -> bool:
+    """Whether the method gave up on the frame it just registered (kept its guess)."""
+    info = getattr(est, "last_result", None)
+    return bool(isinstance(info, dict) and info.get("failed"))
+
+
+def _failed(result: OdometryResult) -> np.ndarray:
+    return result.failed if result.failed is not None else np.zeros(len(result.poses), dtype=bool)
+
+
 def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | None = None) -> Any:
     """Open ``data`` as an odometry dataset, by what it is:
 
     * a KITTI odometry root (has ``sequences/``) with ``sequence`` -> :class:`KittiSequence`;
-      a sequence folder ``ROOT/sequences/XX`` (has ``velodyne/``) works without ``sequence``;
+      a sequence folder ``ROOT/sequences/XX`` (has ``velodyne/``) and its ``velodyne/``
+      folder work without ``sequence`` and give the same dataset (calibration, ground truth);
     * a ``.bag`` file or a ROS 2 bag folder (``metadata.yaml``) -> :class:`RosbagDataset`
       (``topic``: the PointCloud2 topic, default the only one);
     * a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans -> :class:`ScanFolder`.
@@ -404,6 +524,8 @@ def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | 
         return KittiSequence(path, sequence)
     if path.is_dir() and (path / "velodyne").is_dir() and path.parent.name == "sequences":
         return KittiSequence(path.parent.parent, sequence or path.name)
+    if path.is_dir() and path.name == "velodyne" and path.parent.parent.name == "sequences":
+        return KittiSequence(path.parent.parent.parent, sequence or path.parent.name)
     if (path.is_file() and path.suffix in (".bag", ".db3", ".mcap")) or (path.is_dir() and (path / "metadata.yaml").is_file()):
         from eliot_lo.io.rosbag import RosbagDataset
 
