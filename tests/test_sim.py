@@ -316,11 +316,73 @@ def test_random_drive_is_kitti_like():
 def test_same_seed_gives_byte_identical_files(tmp_path):
     T, t = random_drive(8, seed=0)
     for name in ("a", "b"):
-        simulate_sequence(tmp_path / name, "00", T, t, azimuth_bins=512, seed=9, moving_vehicles=True)
-    simulate_sequence(tmp_path / "c", "00", T, t, azimuth_bins=512, seed=10, moving_vehicles=True)
+        simulate_sequence(tmp_path / name, "00", T, t, azimuth_bins=512, seed=9, moving_vehicles=True,
+                          labels=True)
+    simulate_sequence(tmp_path / "c", "00", T, t, azimuth_bins=512, seed=10, moving_vehicles=True,
+                      labels=True)
     a, b, c = (file_digests(tmp_path / n) for n in "abc")
-    assert len(a) == 8 + 3 and a == b
+    assert len(a) == 2 * 8 + 3 and a == b
     assert a["sequences/00/velodyne/000004.bin"] != c["sequences/00/velodyne/000004.bin"]
+    assert a["sequences/00/labels/000004.label"] != c["sequences/00/labels/000004.label"]
+    # a frame is the same simulated alone (world and sensor noise depend on the seed only)
+    alone = SequenceSimulator(T, t, azimuth_bins=512, seed=9, moving_vehicles=True).scan(4).points
+    assert hashlib.sha256(alone.astype("<f4").tobytes()).hexdigest() == a["sequences/00/velodyne/000004.bin"]
+
+
+# --------------------------------------------------------------------------- labels
+
+
+def test_labels_round_trip_with_semantic_kitti_ids_and_car_instances(tmp_path):
+    from eliot_lo.io.labels import GROUND_IDS, read_scan_labels
+    from eliot_lo.sim import semantic_kitti_labels
+    from eliot_lo.sim.world import SEMANTIC_KITTI_IDS
+
+    T, t = random_drive(6, seed=2)
+    world = WorldConfig(moving_vehicle_rate=30.0)
+    path = simulate_sequence(tmp_path, "00", T, t, azimuth_bins=512, seed=2, labels=True, world=world,
+                             moving_vehicles=True)
+    sim = SequenceSimulator(T, t, azimuth_bins=512, seed=2, world=world, moving_vehicles=True)
+    seq = KittiSequence(tmp_path, "00")
+    seen = set()
+    for k in (0, 5):
+        scan = sim.scan(k)
+        sem, inst = read_scan_labels(seq.scan_paths[k])
+        assert len(sem) == len(seq[k]) == len(scan.points)
+        np.testing.assert_array_equal(sem, semantic_kitti_labels(scan)[0])
+        np.testing.assert_array_equal(inst, scan.instance)
+        seen |= set(np.unique(sem).tolist())
+        cars = np.isin(sem, (10, 252))
+        assert np.all(inst[cars] > 0) and np.all(inst[~cars] == 0)  # instances: cars only
+        for i in np.unique(inst[cars]):  # one instance is one car: a few metres across
+            pts = scan.points[inst == i, :2]
+            assert np.ptp(pts, axis=0).max() < 6.0
+    assert {40, 48, 50, 70, 72, 10} <= seen <= set(SEMANTIC_KITTI_IDS.values())
+    assert set(GROUND_IDS) >= {40, 48, 72}
+    raw = np.fromfile(path / "labels" / "000000.label", dtype="<u4")
+    assert raw.dtype.itemsize == 4 and len(raw) == len(seq[0])
+
+
+def test_label_reader_names_the_file_on_a_count_mismatch(tmp_path):
+    from eliot_lo.io.labels import read_label_file, read_scan_labels, write_label_file
+
+    T, t = random_drive(2, seed=0)
+    path = simulate_sequence(tmp_path, "00", T, t, azimuth_bins=128, labels=True)
+    label = path / "labels" / "000001.label"
+    n = len(KittiSequence(tmp_path, "00")[1])
+    write_label_file(label, np.full(n - 3, 40, np.uint16))
+    with pytest.raises(EliotError, match=f"{n - 3} labels for a scan of {n} points") as exc:
+        read_scan_labels(path / "velodyne" / "000001.bin")
+    assert exc.value.path == label
+    label.write_bytes(b"\x00" * 7)
+    with pytest.raises(EliotError, match="multiple of 4") as exc:
+        read_label_file(label)
+    assert exc.value.path == label
+    (path / "labels" / "000000.label").unlink()
+    with pytest.raises(EliotError, match="not found") as exc:
+        read_scan_labels(path / "velodyne" / "000000.bin")
+    assert exc.value.path == path / "labels" / "000000.label"
+    with pytest.raises(EliotError, match="16 bits"):
+        write_label_file(tmp_path / "x.label", np.array([70000]))
 
 
 # --------------------------------------------------------------------------- bad input
@@ -434,6 +496,21 @@ def test_cli_simulate(tmp_path, capsys):
     assert main(["simulate", "--out", str(out), "--trajectory", "random", "--frames", "5"]) == 2
     err = capsys.readouterr().err
     assert "unknown trajectory" in err and "A:B" in err
+
+
+def test_cli_labels_into_a_sequence_without_labels(tmp_path, capsys):
+    from eliot_lo.cli import main
+
+    out = tmp_path / "kitti"
+    argv = ["simulate", "--out", str(out), "--trajectory", "random", "--frames", "0:2",
+            "--azimuth-bins", "128", "--quiet"]
+    assert main(argv) == 0
+    assert main(argv + ["--labels"]) == 2
+    err = capsys.readouterr().err
+    assert "has scans but no labels" in err and "--overwrite" in err and str(out / "sequences" / "00") in err
+    assert not (out / "sequences" / "00" / "labels").exists()
+    assert main(argv + ["--labels", "--overwrite"]) == 0
+    assert len(list((out / "sequences" / "00" / "labels").glob("*.label"))) == 2
 
 
 def test_gicp_registers_a_simulated_kitti_07_stretch(tmp_path, kitti_gt_root):

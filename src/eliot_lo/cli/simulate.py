@@ -1,8 +1,9 @@
 """``eliot simulate``: write a simulated KITTI odometry sequence (scans, calib, times, poses).
 
 The trajectory is KITTI ground truth (``00``..``10``), a KITTI poses file, or ``random``
-(a seeded random drive). Output: ``OUT/sequences/XX/{velodyne,calib.txt,times.txt}`` and
-``OUT/poses/XX.txt``, written into a temporary folder and renamed at the end.
+(a seeded random drive). Output: ``OUT/sequences/XX/{velodyne,calib.txt,times.txt}`` (and
+``labels/`` with ``--labels``: SemanticKITTI per-point labels) and ``OUT/poses/XX.txt``,
+written into a temporary folder and renamed at the end.
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ def simulate(
     motion_distortion: Annotated[
         bool, typer.Option("--motion-distortion", help="Fire each column from its own pose within the sweep.")
     ] = False,
+    labels: Annotated[
+        bool, typer.Option("--labels", help="Also write SemanticKITTI labels/NNNNNN.label (class, car instance).")
+    ] = False,
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing output sequence.")
     ] = False,
@@ -60,7 +64,7 @@ def simulate(
     path = simulate_sequence(
         out, sequence, T, times, sensor=sensor, azimuth_bins=azimuth_bins, seed=seed,
         overwrite=overwrite, progress=not quiet, motion_distortion=motion_distortion or None,
-        moving_vehicles=moving_vehicles,
+        moving_vehicles=moving_vehicles, labels=labels,
     )
     elapsed = time.perf_counter() - start
     size = sum(p.stat().st_size for p in (path / "velodyne").glob("*.bin"))

@@ -4,7 +4,7 @@
   poses file, or ``"random"``) -> ``(T_world_lidar, times)``;
 * :func:`simulate_sequence` casts a procedural street world (:mod:`.world`) with a spinning
   LiDAR model (:mod:`.sensor`, presets in :mod:`.config`) along it and writes the KITTI
-  odometry layout (:mod:`.writer`).
+  odometry layout (:mod:`.writer`), with SemanticKITTI per-point labels when asked.
 
 Embree (``embreex``) does the ray casting; see ``benchmarks/bench_simulator.py`` for speed.
 """
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from eliot_lo.sim.config import SENSOR_PRESETS, SensorConfig, WorldConfig, ZoneConfig, load_sensor_config
 from eliot_lo.sim.trajectory import load_trajectory, parse_frames, random_drive
-from eliot_lo.sim.writer import SequenceSimulator, simulate_sequence
+from eliot_lo.sim.writer import SequenceSimulator, semantic_kitti_labels, simulate_sequence
 
 __all__ = [
     "SENSOR_PRESETS",
@@ -25,5 +25,6 @@ __all__ = [
     "load_trajectory",
     "parse_frames",
     "random_drive",
+    "semantic_kitti_labels",
     "simulate_sequence",
 ]

@@ -117,58 +117,51 @@ class LidarSensor:
             origins = np.broadcast_to((T[:3, 3] - scene.anchor).astype(np.float32), dirs.shape)
         t_hit, prim, normal = scene.caster.cast(origins, dirs, cfg.max_range)
         dirs = np.asarray(dirs, dtype=np.float32)
-        albedo = np.zeros(len(t_hit), np.float32)
-        label = np.zeros(len(t_hit), np.uint8)
-        loss = np.zeros(len(t_hit), np.float32)
-        hit = prim >= 0
-        albedo[hit] = scene.albedo[prim[hit]]
-        label[hit] = scene.cls[prim[hit]]
-        loss[hit] = scene.loss[prim[hit]]
-        inst = np.zeros(len(t_hit), np.uint16)
-        inst[hit] = scene.inst[prim[hit]]
-        if time is not None:
-            veh = world.vehicles_at(time, T[:3, 3])
-            if veh is not None:
-                caster = make_raycaster((veh[0] - scene.anchor).astype(np.float32), world.backend)
-                t2, p2, n2 = caster.cast(origins, dirs, cfg.max_range)
-                closer = t2 < t_hit
-                t_hit = np.where(closer, t2, t_hit)
-                normal = np.where(closer[:, None], n2, normal)
-                albedo[closer] = veh[1][p2[closer]]
-                label[closer] = veh[2][p2[closer]]
-                loss[closer] = veh[3][p2[closer]]
-                inst[closer] = veh[4][p2[closer]]
-        # incidence: |cos| between the ray and the geometric normal
-        valid = np.flatnonzero(np.isfinite(t_hit) & (t_hit <= cfg.max_range))
+        # per-triangle attributes of the closest hit: the static scene's, or a moving vehicle's
+        tables = (scene.albedo, scene.cls, scene.loss, scene.inst)
+        veh = world.vehicles_at(time, T[:3, 3]) if time is not None else None
+        if veh is not None:
+            caster = make_raycaster((veh[0] - scene.anchor).astype(np.float32), world.backend)
+            t2, p2, n2 = caster.cast(origins, dirs, cfg.max_range)
+            closer = t2 < t_hit
+            t_hit = np.where(closer, t2, t_hit)
+            normal = np.where(closer[:, None], n2, normal)
+            prim = np.where(closer, p2 + len(scene.albedo), prim)  # vehicle triangles after the scene's
+            tables = tuple(np.concatenate([a, v]) for a, v in zip(tables, veh[1:]))
+        # the caster already drops hits beyond max_range
+        valid = np.flatnonzero(prim >= 0)
+        pv = prim[valid]
+        albedo, label, loss, inst = (tab[pv] for tab in tables)
+        t_v = t_hit[valid]
         n_v = normal[valid]
         d_v = dirs[valid]
+        # incidence: |cos| between the ray and the geometric normal
         cos_inc = np.abs(np.einsum("ij,ij->i", n_v, d_v)) / np.maximum(
             np.sqrt(np.einsum("ij,ij->i", n_v, n_v)), np.float32(1e-12)
         )
-        apparent = albedo[valid] * (cfg.intensity_ambient + (1.0 - cfg.intensity_ambient) * cos_inc)
+        apparent = albedo * (cfg.intensity_ambient + (1.0 - cfg.intensity_ambient) * cos_inc)
         # noise is drawn for every ray so a scan's random stream does not depend on the world
         range_noise = rng.standard_normal(self.num_rays, dtype=np.float32)
-        range_noise *= self.ray_noise_std
-        range_noise += self.ray_bias
-        lost = rng.random(self.num_rays, dtype=np.float32) < cfg.dropout + loss
-        intensity_noise = rng.normal(0.0, cfg.intensity_noise_std, size=self.num_rays).astype(np.float32)
-        r = t_hit[valid] + range_noise[valid]
-        keep = (r >= cfg.min_range) & (cos_inc >= self._cos_grazing) & ~lost[valid]
+        lost_draw = rng.random(self.num_rays, dtype=np.float32)
+        intensity_noise = rng.standard_normal(self.num_rays, dtype=np.float32)
+        r = t_v + (range_noise[valid] * self.ray_noise_std[valid] + self.ray_bias[valid])
+        keep = (r >= cfg.min_range) & (cos_inc >= self._cos_grazing) & ~(lost_draw[valid] < cfg.dropout + loss)
         if cfg.detection_reference > 0:
             weak = np.minimum(apparent / cfg.detection_reference, 1.0)
-            limit = cfg.max_range * weak**cfg.detection_exponent
-            keep &= t_hit[valid] <= limit
-        intensity = np.clip(apparent + intensity_noise[valid], 0.0, 1.0)
-        if cfg.intensity_decimals is not None:
-            intensity = np.round(intensity, cfg.intensity_decimals)
+            keep &= t_v <= cfg.max_range * weak**cfg.detection_exponent
         sel = np.flatnonzero(keep)
         idx = valid[sel]
+        intensity = apparent[sel] + intensity_noise[idx] * np.float32(cfg.intensity_noise_std)
+        np.clip(intensity, 0.0, 1.0, out=intensity)
+        if cfg.intensity_decimals is not None:
+            intensity = np.round(intensity, cfg.intensity_decimals)
         points = np.empty((len(idx), 4), np.float32)
         # the point in the sensor frame of its firing time: direction * range
         points[:, :3] = self.directions32[idx] * r[sel, None]
-        points[:, 3] = intensity[sel]
-        return Scan(points=points, ring=self.ring[idx], column=self.column[idx], label=label[idx],
-                    instance=inst[idx])
+        points[:, 3] = intensity
+        label, inst = label[sel], inst[sel]
+        return Scan(points=points, ring=self.ring[idx], column=self.column[idx], label=label,
+                    instance=inst)
 
 
 def _rotate(v: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -3,6 +3,8 @@
 :func:`simulate_sequence` writes::
 
     ROOT/sequences/XX/velodyne/NNNNNN.bin   float32 x, y, z, intensity (LiDAR frame)
+    ROOT/sequences/XX/labels/NNNNNN.label   with labels=True: SemanticKITTI uint32 per point,
+                                            class id | instance id << 16 (eliot_lo.io.labels)
     ROOT/sequences/XX/calib.txt             KITTI's real calibration of sequences 00-02
     ROOT/sequences/XX/times.txt             the trajectory's timestamps
     ROOT/poses/XX.txt                       ground truth in KITTI's camera frame,
@@ -31,9 +33,9 @@ from eliot_lo.io.atomic import make_temp_dir, replace_dir
 from eliot_lo.sim.config import SensorConfig, WorldConfig, load_sensor_config
 from eliot_lo.sim.sensor import LidarSensor, Scan, constant_velocity
 from eliot_lo.sim.trajectory import kitti_calib_00_02
-from eliot_lo.sim.world import StreetWorld
+from eliot_lo.sim.world import SEMANTIC_KITTI_IDS, StreetWorld
 
-__all__ = ["SequenceSimulator", "simulate_sequence"]
+__all__ = ["SequenceSimulator", "semantic_kitti_labels", "simulate_sequence"]
 
 
 class SequenceSimulator:
@@ -97,11 +99,28 @@ class SequenceSimulator:
         )
 
 
-def _check_destination(root: Path, seq: str, overwrite: bool) -> None:
+def semantic_kitti_labels(scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+    """SemanticKITTI class ids ``(N,)`` and instance ids ``(N,)`` (uint16) of a scan's points."""
+    return _SEMANTIC_LUT[scan.label], scan.instance.astype(np.uint16)
+
+
+_SEMANTIC_LUT = np.zeros(256, np.uint16)  # surface class -> SemanticKITTI id (0: unlabeled)
+for _cls, _sk in SEMANTIC_KITTI_IDS.items():
+    _SEMANTIC_LUT[_cls] = _sk
+
+
+def _check_destination(root: Path, seq: str, overwrite: bool, labels: bool = False) -> None:
     seq_dir = root / "sequences" / seq
     poses = root / "poses" / f"{seq}.txt"
     if seq_dir.exists() and not seq_dir.is_dir():
         raise EliotError("output sequence path exists and is not a folder", path=seq_dir)
+    velo = seq_dir / "velodyne"
+    if labels and not overwrite and velo.is_dir() and any(velo.glob("*.bin")) and not (seq_dir / "labels").is_dir():
+        raise EliotError(
+            "the sequence has scans but no labels; labels are written only together with their "
+            "scans: pass overwrite=True (--overwrite) to simulate it again with labels",
+            path=seq_dir,
+        )
     nonempty = seq_dir.is_dir() and any(seq_dir.iterdir())
     if (nonempty or poses.exists()) and not overwrite:
         where = seq_dir if nonempty else poses
@@ -128,16 +147,19 @@ def simulate_sequence(
     motion_distortion: bool | None = None,
     moving_vehicles: bool | None = None,
     backend: str = "embree",
+    labels: bool = False,
 ) -> Path:
     """Simulate scans along ``T_world_lidar`` ``(N, 4, 4)`` and write the KITTI layout.
 
     ``times`` defaults to the sensor's rate (10 Hz). ``sensor`` is a preset name (``hdl64``,
     ``vlp16``, ``hdl32``, ``os128``) or a :class:`SensorConfig`; ``azimuth_bins``,
     ``motion_distortion`` and ``moving_vehicles`` override the preset / world settings when
-    given. Same arguments and seed give byte-identical files. Refuses an existing non-empty
-    sequence (or poses file) unless ``overwrite``. Returns the sequence folder
-    ``ROOT/sequences/XX``.
+    given. ``labels`` also writes SemanticKITTI ``labels/NNNNNN.label`` files (what each
+    point hit, car instance ids). Same arguments and seed give byte-identical files. Refuses
+    an existing non-empty sequence (or poses file) unless ``overwrite``. Returns the sequence
+    folder ``ROOT/sequences/XX``.
     """
+    from eliot_lo.io.labels import write_label_file
     from eliot_lo.io.kitti import (
         sequence_name,
         write_calib,
@@ -150,7 +172,7 @@ def simulate_sequence(
     seq = sequence_name(sequence_id)
     if not seq or "/" in seq or seq.startswith("."):
         raise EliotError(f"bad sequence id {sequence_id!r}")
-    _check_destination(root, seq, overwrite)
+    _check_destination(root, seq, overwrite, labels)
     sim = SequenceSimulator(
         T_world_lidar, times, sensor=sensor, azimuth_bins=azimuth_bins, world=world, seed=seed,
         motion_distortion=motion_distortion, moving_vehicles=moving_vehicles, backend=backend,
@@ -164,12 +186,17 @@ def simulate_sequence(
     try:
         velo = tmp / "velodyne"
         velo.mkdir()
+        if labels:
+            (tmp / "labels").mkdir()
         write_calib(tmp / "calib.txt", calib)
         write_times(tmp / "times.txt", sim.times)
         write_poses_camera_frame(tmp_poses, sim.T_world_lidar, calib)
         with _Progress(len(sim), f"simulating {seq}", enabled=progress) as bar:
             for k in range(len(sim)):
-                write_velodyne_bin(velo / f"{k:06d}.bin", sim.scan(k).points)
+                scan = sim.scan(k)
+                write_velodyne_bin(velo / f"{k:06d}.bin", scan.points)
+                if labels:
+                    write_label_file(tmp / "labels" / f"{k:06d}.label", *semantic_kitti_labels(scan))
                 bar.advance()
         # commit: the poses file, then the sequence folder (replacing an old one)
         dest = seq_parent / seq
