@@ -113,12 +113,17 @@ def test_bad_poses_file_exit_2_one_line(tmp_path, capsys, bad_line, reason):
     assert not (tmp_path / "r.json").exists()  # nothing half-written
 
 
-def test_pose_count_mismatch_names_estimate(tmp_path, capsys):
+def test_shorter_estimate_scores_the_common_prefix_longer_is_an_error(tmp_path, capsys):
     write_poses(tmp_path / "gt.txt", np.broadcast_to(np.eye(4), (5, 4, 4)))
     write_poses(tmp_path / "est.txt", np.broadcast_to(np.eye(4), (4, 4, 4)))
-    rc, _, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt")
+    rc, out, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt", "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    assert "the estimate has 4 of the 5 ground-truth poses: scored frames 0-3 (the common prefix)" in out
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert data["inputs"]["gt"]["frames"] == [0, 4] and data["sequences"]["gt"]["poses"] == 4
+    rc, _, err = run_cli(capsys, tmp_path / "est.txt", tmp_path / "gt.txt")  # 5 poses for 4
     assert rc == 2 and err.count("\n") == 1
-    assert f"{tmp_path / 'est.txt'}: 4 poses, but ground truth" in err
+    assert f"{tmp_path / 'gt.txt'}: 5 poses from frame 0, but ground truth" in err and "longer" in err
 
 
 def test_eliot_script_bad_input_subprocess(tmp_path):

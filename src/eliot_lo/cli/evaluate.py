@@ -1,13 +1,23 @@
 """``eliot evaluate GT EST``: the KITTI devkit metric (t_rel, r_rel), ATE and RPE.
 
 GT and EST are each a KITTI poses file or a folder of ``XX.txt`` (a KITTI root with a
-``poses/`` folder is accepted for GT). With two folders every sequence that has both files
-is evaluated (the devkit skips results without ground truth); ``--sequences`` picks ids
-and makes a missing file an error.
+``poses/`` folder is accepted for GT). EST may also be a results folder of ``eliot
+odometry`` (``poses_kitti.txt`` + ``config.yaml``: the sequence id, the first frame and the
+frame of the poses come from the config), or a folder of such folders (``eliot benchmark
+--out OUT``: ``OUT/METHOD`` holds one per sequence). With two folders every sequence that
+has both is evaluated (the devkit skips results without ground truth); ``--sequences``
+picks ids and makes a missing one an error.
+
+An estimate shorter than its ground truth (a ``--max-frames`` or ``--frames A:B`` run) is
+scored on the frames it covers (the common prefix, or frames A.. of a results folder), and
+the output says so; a longer one is an error. The ATE is without alignment unless
+``--align se3|sim3`` (``eliot odometry`` reports it after SE(3) alignment); the table says
+which.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -52,22 +62,36 @@ def evaluate(
     check_output_dir(plots, "--plots")
     ids = _parse_ids(sequences)
     pairs_paths, skipped = _resolve_pairs(gt, est, ids)
-    pairs = {}
+    pairs, notes, inputs = {}, [], {}
     for sid, (gt_file, est_file) in pairs_paths.items():
-        G, P = read_poses(gt_file), read_poses(est_file)
-        if len(G) != len(P):
-            raise EliotError(f"{len(P)} poses, but ground truth {gt_file} has {len(G)}", path=est_file)
-        for poses, path in ((G, gt_file), (P, est_file)):
+        G, P = read_poses(gt_file), read_poses(est_file.path)
+        for poses, path in ((G, gt_file), (P, est_file.path)):
             bad = find_invalid_pose(poses)
             if bad is not None:
                 raise EliotError(f"pose {bad[1]}", path=path, line=_line_of_pose(path, bad[0]))
-        pairs[sid] = (G, P)
+        first, n = est_file.first_frame, len(P)
+        if first + n > len(G):
+            raise EliotError(
+                f"{n} poses from frame {first}, but ground truth {gt_file} has {len(G)}: the estimate is longer",
+                path=est_file.path,
+            )
+        if (first, n) != (0, len(G)):
+            where = "the common prefix" if first == 0 else "where the run started"
+            notes.append(
+                f"sequence {sid}: the estimate has {n} of the {len(G)} ground-truth poses: "
+                f"scored frames {first}-{first + n - 1} ({where})"
+            )
+        if est_file.frame == "lidar":
+            notes.append(f"sequence {sid}: the estimate is in the LiDAR frame (no calibration was known to the run)")
+        pairs[sid] = (G[first : first + n], P)
+        inputs[sid] = {"gt": str(gt_file), "est": str(est_file.path), "frames": [first, first + n], "gt_poses": len(G)}
     report = kitti_evaluate(pairs, align=None if align is Align.none else align.value)
 
-    _print_table(report, skipped)
+    _print_table(report, skipped, notes)
     if json_path is not None:
         data = report.to_dict(segments=segments)
-        data["inputs"] = {sid: {"gt": str(g), "est": str(e)} for sid, (g, e) in pairs_paths.items()}
+        data["inputs"] = inputs
+        data["notes"] = notes
         atomic_write_text(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
     if plots is not None:
         from eliot_lo.plots import plot_error_curves, plot_trajectory
@@ -108,6 +132,58 @@ def _line_of_pose(path: Path, index: int) -> int:
     return index + 1  # pragma: no cover - the file changed under us
 
 
+@dataclass(frozen=True)
+class _Estimate:
+    """An estimate's poses file, the dataset frame of its first pose, and its frame (if known)."""
+
+    path: Path
+    first_frame: int = 0
+    frame: str | None = None
+
+
+def _results_folder(folder: Path) -> tuple[str, _Estimate] | None:
+    """``(sequence id, estimate)`` of an ``eliot odometry`` results folder, else ``None``."""
+    import yaml
+
+    from eliot_lo.errors import EliotError
+    from eliot_lo.io.kitti import sequence_name
+
+    poses = folder / "poses_kitti.txt"
+    if not poses.is_file():
+        return None
+    config = folder / "config.yaml"
+    try:
+        cfg = yaml.safe_load(config.read_text(encoding="utf-8")) if config.is_file() else {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        raise EliotError("results folder: config.yaml cannot be read", path=config) from None
+    cfg = cfg if isinstance(cfg, dict) else {}
+    dataset = cfg.get("dataset") if isinstance(cfg.get("dataset"), dict) else {}
+    sid = sequence_name(str(dataset.get("sequence") or folder.name))
+    first = dataset.get("first_frame", 0)
+    frame = cfg.get("poses_kitti_frame")
+    return sid, _Estimate(poses, int(first) if isinstance(first, int) else 0, frame if isinstance(frame, str) else None)
+
+
+def _estimate_files(folder: Path) -> dict[str, _Estimate]:
+    """``{sequence id: estimate}`` of an EST folder: a results folder, a folder of results
+    folders, or a folder of ``XX.txt``."""
+    from eliot_lo.errors import EliotError
+
+    own = _results_folder(folder)
+    if own is not None:
+        return {own[0]: own[1]}
+    found: dict[str, _Estimate] = {}
+    for sub in sorted(p for p in folder.iterdir() if p.is_dir()):
+        res = _results_folder(sub)
+        if res is not None:
+            if res[0] in found:
+                raise EliotError(f"{found[res[0]].path.parent.name} and {sub.name} are both sequence {res[0]}", path=folder)
+            found[res[0]] = res[1]
+    if found and not any(folder.glob("*.txt")):
+        return found
+    return {sid: _Estimate(p) for sid, p in _txt_files(folder).items()}
+
+
 def _txt_files(folder: Path) -> dict[str, Path]:
     """``{sequence id: file}`` of the ``*.txt`` in ``folder``; two files of one id
     (``07.txt`` and ``7.txt``) are an error rather than one silently hiding the other."""
@@ -123,8 +199,8 @@ def _txt_files(folder: Path) -> dict[str, Path]:
     return files
 
 
-def _resolve_pairs(gt: Path, est: Path, ids: list[str] | None) -> tuple[dict[str, tuple[Path, Path]], list[str]]:
-    """Map sequence ids to (gt file, est file); also return EST ids skipped for lack of GT."""
+def _resolve_pairs(gt: Path, est: Path, ids: list[str] | None) -> tuple[dict[str, tuple[Path, _Estimate]], list[str]]:
+    """Map sequence ids to (gt file, estimate); also return EST ids skipped for lack of GT."""
     from eliot_lo.errors import EliotError
     from eliot_lo.io.kitti import sequence_name
 
@@ -138,19 +214,29 @@ def _resolve_pairs(gt: Path, est: Path, ids: list[str] | None) -> tuple[dict[str
         if ids is not None and len(ids) != 1:
             raise EliotError("--sequences: give one id when GT and EST are single files")
         sid = ids[0] if ids else sequence_name(gt.stem)
-        return {sid: (gt, est)}, []
+        return {sid: (gt, _Estimate(est))}, []
 
-    if gt.is_file() or est.is_file():  # one file, one folder: the file's name is the id
-        file, folder = (gt, est) if gt.is_file() else (est, gt)
-        sid = sequence_name(file.stem) if ids is None else (ids[0] if len(ids) == 1 else None)
+    est_files = {sequence_name(est.stem): _Estimate(est)} if est.is_file() else _estimate_files(est)
+    if est.is_dir() and _results_folder(est) is not None and ids is not None and len(ids) == 1:
+        est_files = {ids[0]: next(iter(est_files.values()))}  # one results folder, named by --sequences
+    if gt.is_file():  # one ground-truth file: its name (or the one --sequences id) is the id
+        if ids is not None and len(ids) != 1:
+            raise EliotError("--sequences: give one id when GT is a single file")
+        sid = ids[0] if ids else sequence_name(gt.stem)
+        if sid not in est_files and est.is_dir() and _results_folder(est) is not None:
+            return {sid: (gt, next(iter(est_files.values())))}, []  # the one results folder
+        if sid not in est_files:
+            raise EliotError(f"no poses file for sequence {sid}", path=est)
+        return {sid: (gt, est_files[sid])}, []
+
+    gt_files = _txt_files(gt)
+    if est.is_file():  # one estimate file: its name (or the one --sequences id) is the id
+        sid = sequence_name(est.stem) if ids is None else (ids[0] if len(ids) == 1 else None)
         if sid is None:
-            raise EliotError("--sequences: give one id when GT or EST is a single file")
-        other = _txt_files(folder).get(sid)
-        if other is None:
-            raise EliotError(f"no poses file for sequence {sid}", path=folder)
-        return ({sid: (gt, other)} if gt.is_file() else {sid: (other, est)}), []
-
-    gt_files, est_files = _txt_files(gt), _txt_files(est)
+            raise EliotError("--sequences: give one id when EST is a single file")
+        if sid not in gt_files:
+            raise EliotError(f"no poses file for sequence {sid}", path=gt)
+        return {sid: (gt_files[sid], _Estimate(est))}, []
     if ids is not None:
         out = {}
         for sid in ids:
@@ -173,7 +259,7 @@ def _fmt(x: float | None, digits: int = 3) -> str:
     return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
-def _print_table(report, skipped: list[str]) -> None:
+def _print_table(report, skipped: list[str], notes: list[str]) -> None:
     from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
@@ -200,5 +286,9 @@ def _print_table(report, skipped: list[str]) -> None:
     console.print(table)
     if report.align:
         console.print(f"ATE after {report.align} Umeyama alignment.")
+    else:
+        console.print("ATE without alignment (--align se3|sim3 aligns first; eliot odometry reports it after se3).")
+    for note in notes:
+        console.print(f"Note: {note}.", highlight=False)
     if skipped:
         console.print(f"No ground truth, skipped: {', '.join(skipped)}")
