@@ -55,12 +55,7 @@ def read_label_file(path: str | Path, num_points: int | None = None) -> tuple[np
     multiple of 4 bytes, or (with ``num_points``) it holds a different number of labels.
     """
     path = Path(path)
-    if not path.is_file():
-        raise EliotError("label file not found", path=path)
-    size = path.stat().st_size
-    if size % LABEL_BYTES != 0:
-        raise EliotError(f"size {size} bytes is not a multiple of {LABEL_BYTES} (uint32 labels)", path=path)
-    count = size // LABEL_BYTES
+    count = _count(path, LABEL_BYTES, "label file", "uint32 labels")
     if num_points is not None and count != num_points:
         raise EliotError(f"{count} labels for a scan of {num_points} points", path=path)
     raw = np.fromfile(path, dtype="<u4")
@@ -71,12 +66,18 @@ def read_scan_labels(scan_path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """The labels of the scan ``scan_path`` (``velodyne/NNNNNN.bin``), checked against its
     point count (from the scan's size, 16 bytes a point)."""
     scan_path = Path(scan_path)
-    if not scan_path.is_file():
-        raise EliotError("scan not found", path=scan_path)
-    size = scan_path.stat().st_size
-    if size % POINT_BYTES != 0:
-        raise EliotError(f"size {size} bytes is not a multiple of {POINT_BYTES}", path=scan_path)
-    return read_label_file(label_path(scan_path), size // POINT_BYTES)
+    return read_label_file(label_path(scan_path), _count(scan_path, POINT_BYTES, "scan", "float32 x, y, z, i"))
+
+
+def _count(path: Path, unit: int, what: str, layout: str) -> int:
+    """Records of ``unit`` bytes in file ``path``; EliotError naming it when it is missing or
+    its size is not a multiple of ``unit``."""
+    if not path.is_file():
+        raise EliotError(f"{what} not found", path=path)
+    size = path.stat().st_size
+    if size % unit != 0:
+        raise EliotError(f"size {size} bytes is not a multiple of {unit} ({layout})", path=path)
+    return size // unit
 
 
 def write_label_file(path: str | Path, semantic: np.ndarray, instance: np.ndarray | None = None) -> Path:

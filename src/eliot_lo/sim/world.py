@@ -130,9 +130,9 @@ def _sphere_templates(variants: int = 6) -> tuple[tuple[np.ndarray, np.ndarray],
 
 
 @lru_cache(maxsize=1)
-def _leaf_templates(variants: int = 4, leaves: int = 400) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+def _leaf_templates(variants: int = 4, leaves: int = 300) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """Tree crowns as clouds of scattered leaf clumps: ``leaves`` small triangles (circumradius
-    about 0.12 of the crown radius, random orientation) in the unit ball, denser towards its surface.
+    about 0.14 of the crown radius, random orientation) in the unit ball, denser towards its surface.
 
     The optical depth through the middle is about 1.5, so part of the rays pass a crown and
     hit what stands behind it, as through a real tree.
@@ -147,11 +147,44 @@ def _leaf_templates(variants: int = 4, leaves: int = 400) -> tuple[tuple[np.ndar
         a = np.cross(nrm, rng.normal(size=(leaves, 3)))
         a /= np.linalg.norm(a, axis=1, keepdims=True)
         b = np.cross(nrm / np.linalg.norm(nrm, axis=1, keepdims=True), a)
-        size = rng.uniform(0.085, 0.16, size=(leaves, 1))
+        size = rng.uniform(0.1, 0.185, size=(leaves, 1))
         v = np.stack([centre + size * a,
                       centre + size * (-0.5 * a + 0.866 * b),
                       centre + size * (-0.5 * a - 0.866 * b)], axis=1).reshape(-1, 3)
         out.append((v, np.arange(3 * leaves).reshape(-1, 3)))
+    return tuple(out)
+
+
+@lru_cache(maxsize=1)
+def _hedge_templates(variants: int = 4, stations: int = 9) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Irregular hedge pieces: a rounded cross-section (x in [-0.5, 0.5], y in [-0.5, 0.5],
+    z in [0, ~1.05]) extruded along x through ``stations`` stations, every vertex pushed in or
+    out along the section's normal by a fixed random amount, ends closed."""
+    section = np.array([[-0.5, 0.0], [-0.52, 0.35], [-0.5, 0.7], [-0.38, 0.95], [0.0, 1.05],
+                        [0.38, 0.95], [0.5, 0.7], [0.52, 0.35], [0.5, 0.0]])
+    outward = section - np.array([0.0, 0.4])
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    k = len(section)
+    rng = np.random.default_rng(0x4ED6E)
+    out = []
+    for _ in range(variants):
+        x = np.linspace(-0.5, 0.5, stations)
+        push = rng.normal(0.0, 0.07, size=(stations, k, 1)).clip(-0.15, 0.15)
+        push[:, [0, -1]] *= 0.5  # the foot stays near the ground line
+        yz = section[None] + push * outward[None]
+        xs = np.broadcast_to(x[:, None], (stations, k)) + rng.uniform(-0.02, 0.02, (stations, k))
+        xs[[0, -1]] = x[[0, -1], None]
+        v = np.concatenate([np.stack([xs, yz[..., 0], yz[..., 1]], -1).reshape(-1, 3),
+                            [[-0.5, 0.0, 0.5], [0.5, 0.0, 0.5]]])
+        f = []
+        for i in range(stations - 1):
+            for j in range(k - 1):
+                a, b, c, d = i * k + j, i * k + j + 1, (i + 1) * k + j, (i + 1) * k + j + 1
+                f += [[a, c, b], [b, c, d]]
+        c0, c1 = len(v) - 2, len(v) - 1
+        last = (stations - 1) * k
+        f += [[c0, j + 1, j] for j in range(k - 1)] + [[c1, last + j, last + j + 1] for j in range(k - 1)]
+        out.append((v, np.asarray(f)))
     return tuple(out)
 
 
@@ -174,19 +207,22 @@ def _slat_template(slats: int = 12, cover: float = 0.55) -> tuple[np.ndarray, np
 
 
 def _templates() -> list[tuple[np.ndarray, np.ndarray]]:
-    return [_box_template(), _prism_template(), *_sphere_templates(), *_leaf_templates(), _slat_template()]
+    return [_box_template(), _prism_template(), *_sphere_templates(), *_leaf_templates(),
+            *_hedge_templates(), _slat_template()]
 
 
 NUM_SPHERE_VARIANTS = 6
 NUM_LEAF_VARIANTS = 4
+NUM_HEDGE_VARIANTS = 4
 TPL_BOX, TPL_PRISM, TPL_SPHERE0 = 0, 1, 2
 TPL_LEAVES0 = TPL_SPHERE0 + NUM_SPHERE_VARIANTS
-TPL_SLATS = TPL_LEAVES0 + NUM_LEAF_VARIANTS
+TPL_HEDGE0 = TPL_LEAVES0 + NUM_LEAF_VARIANTS
+TPL_SLATS = TPL_HEDGE0 + NUM_HEDGE_VARIANTS
 # footprint of each template in the ground plane: "box" (|x|, |y| <= 0.5, outline sampled) or
 # the radius around the centre in units of max(sx, sy) (the jittered spheres reach 1.22)
 _TPL_RADIUS = {TPL_PRISM: 1.0, **{TPL_SPHERE0 + k: 1.25 for k in range(NUM_SPHERE_VARIANTS)},
                **{TPL_LEAVES0 + k: 1.05 for k in range(NUM_LEAF_VARIANTS)}}
-_BOX_LIKE = (TPL_BOX, TPL_SLATS)
+_BOX_LIKE = (TPL_BOX, TPL_SLATS, *range(TPL_HEDGE0, TPL_HEDGE0 + NUM_HEDGE_VARIANTS))
 
 
 # --------------------------------------------------------------------------- route
@@ -670,20 +706,15 @@ class StreetWorld:
             xy, t, n, hw, yaw = self._frame(mid, side)
             base = self._edge(mid, side) if from_edge else hw
             L = e - a + 0.05
-            if kind == "hedge":  # overlapping jittered blobs: an irregular, dense hedge
-                n_blob = max(1, int(np.ceil(L / 1.0)))
-                for u in (np.arange(n_blob) + 0.5) / n_blob - 0.5:
-                    lat = base + lateral + 0.5 * width + rng.uniform(-0.1, 0.1)
-                    xy_u, _, n_u, _, yaw_u = self._frame(mid + u * L, side)
-                    c = xy_u + side * lat * n_u
-                    h = height * rng.uniform(0.85, 1.1)
-                    b.part(TPL_SPHERE0 + int(rng.integers(NUM_SPHERE_VARIANTS)),
-                           (rng.uniform(0.7, 0.95), 0.5 * width * rng.uniform(0.9, 1.1), 0.5 * h),
-                           yaw_u + rng.uniform(-0.2, 0.2), c, 0.5 * h - 0.1,
-                           albedo * rng.uniform(0.9, 1.1), VEGETATION, c)
+            c = xy + side * (base + lateral) * n
+            if kind == "hedge":  # an irregular piece (bumpy sides and top), slightly overlapping
+                c = c + side * 0.5 * width * n
+                b.part(TPL_HEDGE0 + int(rng.integers(NUM_HEDGE_VARIANTS)),
+                       (L + 0.3, width * rng.uniform(0.9, 1.1), height * rng.uniform(0.9, 1.1)),
+                       yaw + (np.pi if rng.random() < 0.5 else 0.0), c, -0.05,
+                       albedo * rng.uniform(0.9, 1.1), VEGETATION, c)
                 b.next_object()
                 continue
-            c = xy + side * (base + lateral) * n
             if kind == "wall":
                 b.part(TPL_BOX, (L, 0.25, height + 0.3), yaw, c, -0.3, albedo, WALL, c)
             elif kind == "fence" and not slatted:  # solid panels
