@@ -132,7 +132,7 @@ def test_simulated_labels_register_the_scans(tmp_path):
     simulate_sequence(tmp_path, "07", *traj)
     seq = KittiSequence(tmp_path, "07")
     P, Q = seq[0][:, :3], seq[2][:, :3]
-    T = G.relative(seq.T_world_lidar[0], seq.T_world_lidar[2])  # T_P_Q
+    T = G.relative(seq.gt_poses[0], seq.gt_poses[2])  # T_P_Q
     q = Q[Q[:, 2] > -1.2]
     tree = cKDTree(P)
 

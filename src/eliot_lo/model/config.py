@@ -232,10 +232,16 @@ class HeadConfig(_Section):
     :mod:`eliot_lo.model.flow`, needs ``irfe.mode = 'knn'``): per encoder token a weight
     (MLP of ``weight_hidden`` units, softplus), and ``T_P_Q`` as the weighted rigid fit of
     the IRFE's soft correspondences; the decoder and MLP_pn / MLP_fc are then not built.
+    'plane': the Kabsch fit refined by point-to-plane Gauss-Newton steps over the same
+    correspondences, with P's surface normals (the aperture problem of flat surfaces; see
+    :mod:`eliot_lo.model.flow`).
     """
 
-    kind: Literal["regression", "kabsch"] = "regression"
+    kind: Literal["regression", "kabsch", "plane"] = "regression"
     weight_hidden: int = Field(64, ge=1, description="hidden units of the 'kabsch' weight MLP")
+    plane_iters: int = Field(2, ge=1, description="'plane': point-to-plane Gauss-Newton steps")
+    plane_point_weight: float = Field(0.05, ge=0.0, description=(
+        "'plane': weight of the point-to-point residual next to the point-to-plane one"))
 
     pn: list[int] = Field([256, 512, 1024], min_length=2, description="MLP_pn widths")
     fc: list[int] = Field([1024, 512, 256, 8], min_length=2, description="MLP_fc widths")
@@ -276,8 +282,10 @@ class ModelConfig(_Section):
             raise ValueError("transformer.dec_n_query cannot exceed set_abstraction.n_key")
         if self.head.kind == "regression" and self.head.pn[0] != self.transformer.dec_dim:
             raise ValueError("head.pn[0] must equal transformer.dec_dim")
-        if self.head.kind == "kabsch" and self.irfe.mode != "knn":
-            raise ValueError("head.kind 'kabsch' needs irfe.mode 'knn' (its soft correspondences)")
+        if self.head.kind in ("kabsch", "plane") and self.irfe.mode != "knn":
+            raise ValueError(
+                f"head.kind '{self.head.kind}' needs irfe.mode 'knn' (its soft correspondences)"
+            )
         if self.irfe.mode == "knn" and self.set_abstraction.q_centres != "own":
             raise ValueError("irfe.mode 'knn' groups Q itself; set_abstraction.q_centres must be 'own'")
         return self

@@ -47,7 +47,7 @@ from eliot_lo.model.config import ModelConfig
 from eliot_lo.model.encoding import PositionalEncoding
 from eliot_lo.model.head import PoseHead
 from eliot_lo.model.pointnet2 import SetAbstractionMSG
-from eliot_lo.model.flow import FlowEmbedding, KabschHead, RefineStage
+from eliot_lo.model.flow import FlowEmbedding, KabschHead, PlaneHead, RefineStage, local_normals
 from eliot_lo.model.sampling import farthest_point_sample, gather_points
 from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
@@ -66,7 +66,9 @@ class ScanFeatures:
     points: the checked, ordered input points ``[B, N, 3 + C]``, kept only by models that
     group Q around P's keypoints (``set_abstraction.q_centres = "p_keypoints"``) or match
     P's keypoints to Q's points (``irfe.mode = "knn"``), else None; point_features: the
-    set-abstraction features at every point ``[B, N, c']`` (``irfe.mode = "knn"`` only).
+    set-abstraction features at Q's candidate points ``[B, N_c, c']``, normals: the unit
+    surface normal and planarity at each keypoint ``[B, M, 4]`` (both ``irfe.mode = "knn"``
+    only).
     """
 
     xyz: Tensor
@@ -75,6 +77,7 @@ class ScanFeatures:
     index: Tensor
     points: Tensor | None = None
     point_features: Tensor | None = None
+    normals: Tensor | None = None
 
     @property
     def batch_size(self) -> int:
@@ -173,7 +176,7 @@ class ELiOT(nn.Module):
         self.flow = flow
         self.flow_points = int(flow_points)
         self.refine = refine
-        width = 4 * c if flow is None else 2 * c + flow.out_dim + 3
+        width = 4 * c if flow is None else 2 * c + flow.out_dim + 3 + 4
         self.irfe_proj = nn.Linear(width, enc_dim)
         self.encoder = encoder
         self.enc_to_dec = (
@@ -232,7 +235,7 @@ class ELiOT(nn.Module):
             order = None
         xyz = points[..., :3].contiguous()
         feats = points[..., 3:].contiguous() if self.sa.in_features else None
-        cand = cand_feats = None
+        cand = cand_feats = normals = None
         if self.flow is not None:
             # keypoints (P's role) and candidate points (Q's role), both with kNN grouping
             fps_idx = farthest_point_sample(xyz, self.sa.n_key, self.sa.backend).to(xyz.device)
@@ -241,6 +244,7 @@ class ELiOT(nn.Module):
             cand = xyz[:, ::stride][:, : self.flow_points].contiguous()  # B x N_c x 3
             both = self.sa.features_knn(xyz, feats, torch.cat([new_xyz, cand], dim=1))
             new_feats, cand_feats = both[:, : new_xyz.shape[1]], both[:, new_xyz.shape[1] :]
+            normals = local_normals(xyz, new_xyz, 16)
         else:
             new_xyz, new_feats, fps_idx = self.sa(xyz, feats)
         index = fps_idx if order is None else order.gather(1, fps_idx)
@@ -248,7 +252,7 @@ class ELiOT(nn.Module):
         kept = points if self.q_centres == "p_keypoints" else cand
         return ScanFeatures(
             xyz=new_xyz, features=new_feats, pos=pos, index=index, points=kept,
-            point_features=cand_feats,
+            point_features=cand_feats, normals=normals,
         )  # fmt: skip
 
     def _q_features(self, feat_p: ScanFeatures, feat_q: ScanFeatures) -> tuple[Tensor, Tensor]:
@@ -313,8 +317,22 @@ class ELiOT(nn.Module):
         q_xyz_all = feat_q.points[..., :3].contiguous()
         e, q_hat, valid = self.flow(feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features)
         flow = (q_hat - feat_p.xyz).to(e.dtype)
-        s = torch.cat([feat_p.pos, e, feat_p.features, flow], dim=-1)
+        normals = feat_p.normals
+        n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
+        s = torch.cat([feat_p.pos, e, feat_p.features, flow, n_feat], dim=-1)
         memory = self.encoder(self.irfe_proj(s))  # B x M x d
+        if isinstance(self.head, PlaneHead):
+            n_p = feat_p.normals[..., :3]
+            dq, weights, T1, dq_k = self.head(memory, feat_p.xyz, q_hat, valid, n_p)
+            result = {"dq": dq, "q_hat": q_hat, "weights": weights, "valid": valid,
+                      "keypoints_p": feat_p.xyz, "dq_coarse": dq_k}  # fmt: skip
+            if self.refine is not None:
+                dq2, q_hat2, valid2, w2 = self.refine(
+                    memory, feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, T1, n_p
+                )
+                result.update(dq=dq2, q_hat=q_hat2, valid=valid2, weights=w2, dq_coarse=dq,
+                              q_hat_coarse=q_hat, valid_coarse=valid)  # fmt: skip
+            return result
         if isinstance(self.head, KabschHead):
             dq, weights, T1 = self.head(memory, feat_p.xyz, q_hat, valid)
             result = {"dq": dq, "q_hat": q_hat, "weights": weights, "valid": valid,
@@ -413,12 +431,17 @@ def build_model(cfg: ModelConfig | str) -> ELiOT:
             sa.out_dim, cfg.irfe.mlp, cfg.irfe.k, cfg.irfe.radius, backend=sa_cfg.backend
         )
     refine = None
-    if hd.kind == "kabsch":  # reads the encoder tokens: no decoder, no MLP_pn / MLP_fc
-        decoder, head = None, KabschHead(tr.enc_dim, hd.weight_hidden)
+    if hd.kind in ("kabsch", "plane"):  # read the encoder tokens: no decoder, no MLP_pn / MLP_fc
+        decoder = None
+        plane = (hd.plane_iters, hd.plane_point_weight) if hd.kind == "plane" else None
+        if plane is None:
+            head = KabschHead(tr.enc_dim, hd.weight_hidden)
+        else:
+            head = PlaneHead(tr.enc_dim, hd.weight_hidden, *plane)
         if cfg.irfe.refine_radius is not None:
             refine = RefineStage(
                 sa.out_dim, tr.enc_dim, cfg.irfe.mlp, cfg.irfe.refine_k or cfg.irfe.k,
-                cfg.irfe.refine_radius, hd.weight_hidden, backend=sa_cfg.backend,
+                cfg.irfe.refine_radius, hd.weight_hidden, backend=sa_cfg.backend, plane=plane,
             )  # fmt: skip
     else:
         decoder = TransformerDecoder(

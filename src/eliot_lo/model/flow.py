@@ -16,6 +16,17 @@ paper is silent about correspondence:
   and of Q at ``q_j``), max pooled over ``j``, is the flow embedding ``e_i``. A second MLP
   over ``[h_ij, e_i]`` scores every candidate; the softmax over the candidates gives the
   soft correspondence ``q_hat_i = sum_j a_ij q_j`` (in Q's frame).
+* :class:`PlaneHead` (``head.kind = "plane"``): the Kabsch fit, then ``plane_iters``
+  Gauss-Newton steps of a weighted point-to-plane objective over the *same* learned
+  correspondences, ``sum_i w_i [(n_i . (T q_hat_i - p_i))^2 + lambda |T q_hat_i - p_i|^2]``
+  with ``n_i`` the normal of P's surface at ``p_i`` (PCA of its nearest points). A soft
+  correspondence on a flat surface is only known across it (any point of the wall looks
+  alike along it, the aperture problem): the point-to-point fit pulls such matches towards
+  zero motion along the surface, the point-to-plane residual ignores that component. The
+  correspondences are the network's (no nearest-neighbour search, no iteration of the
+  matching): this is the pose solver of one ICP step, not ICP. ``lambda``
+  (``plane_point_weight``) keeps directions no plane constrains (a straight corridor) at
+  the point-to-point solution.
 * :class:`KabschHead` (``head.kind = "kabsch"``; DCP, Wang & Solomon ICCV 2019; weighted
   Procrustes as in DeepVCP / 3DRegNet): the transformer tokens give a non-negative weight
   ``w_i`` per keypoint, and ``T_P_Q`` is the closed-form weighted least-squares rigid fit of
@@ -36,9 +47,17 @@ import torch
 from torch import Tensor, nn
 
 from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix
-from eliot_lo.model.sampling import ball_query_multi, gather_points, squared_distance
+from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_distance
 
-__all__ = ["FlowEmbedding", "KabschHead", "RefineStage", "weighted_horn"]
+__all__ = [
+    "FlowEmbedding",
+    "KabschHead",
+    "PlaneHead",
+    "RefineStage",
+    "local_normals",
+    "point_to_plane_step",
+    "weighted_horn",
+]
 
 
 class FlowEmbedding(nn.Module):
@@ -163,23 +182,121 @@ class RefineStage(nn.Module):
 
     P's keypoints are moved into Q's frame by the first estimate (``T1^-1 p_i``, with no
     gradient through ``T1``), a :class:`FlowEmbedding` of its own searches a smaller ball
-    around them, and a :class:`KabschHead` whose weights read ``[token_i, e2_i]`` fits the
-    new soft correspondences to ``p_i``: the result is the full ``T_P_Q``, not an increment.
+    around them (so the soft matches shrink towards the first estimate rather than towards
+    zero motion), and a head of the first pass's kind (:class:`KabschHead` or
+    :class:`PlaneHead`) whose weights read ``[token_i, e2_i]`` fits the new soft
+    correspondences to ``p_i``: the result is the full ``T_P_Q``, not an increment.
 
-    forward(tokens ``[B, M, d]``, p, f, q_points, g, T1 ``[B, 4, 4]``) ->
+    forward(tokens ``[B, M, d]``, p, f, q_points, g, T1 ``[B, 4, 4]``, normals or None) ->
     ``(dq, q_hat, valid, weights)``.
     """
 
     def __init__(self, c: int, d: int, widths: Sequence[int], k: int, radius: float,
-                 hidden: int, backend: str = "auto"):  # fmt: skip
+                 hidden: int, backend: str = "auto", plane: tuple[int, float] | None = None):  # fmt: skip
         super().__init__()
         self.flow = FlowEmbedding(c, widths, k, radius, backend)
-        self.head = KabschHead(d + self.flow.out_dim, hidden)
+        width = d + self.flow.out_dim
+        self.head = KabschHead(width, hidden) if plane is None else PlaneHead(width, hidden, *plane)
 
     def forward(self, tokens: Tensor, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
-                T1: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+                T1: Tensor, normals: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
         T_q_p = torch.linalg.inv(T1.detach()).to(p.dtype)
         p_in_q = p @ T_q_p[:, :3, :3].transpose(1, 2) + T_q_p[:, None, :3, 3]
         e, q_hat, valid = self.flow(p_in_q, f, q_points, g)
-        dq, w, _ = self.head(torch.cat([tokens, e.to(tokens.dtype)], dim=-1), p, q_hat, valid)
+        tok = torch.cat([tokens, e.to(tokens.dtype)], dim=-1)
+        if isinstance(self.head, PlaneHead):
+            dq, w, _, _ = self.head(tok, p, q_hat, valid, normals)
+        else:
+            dq, w, _ = self.head(tok, p, q_hat, valid)
         return dq, q_hat, valid, w
+
+
+@torch.no_grad()
+def local_normals(xyz: Tensor, centers: Tensor, k: int = 16) -> Tensor:
+    """Surface normals at ``centers [B, M, 3]`` from the PCA of their ``k`` nearest points of
+    ``xyz [B, N, 3]`` -> ``[B, M, 4]``: the unit normal (the smallest eigenvector, sign
+    arbitrary) and the planarity ``(l2 - l1) / l3`` of the eigenvalues ``l1 <= l2 <= l3``
+    (1 for a plane, 0 for a line or an isotropic blob)."""
+    idx = knn_query(xyz, centers, k)
+    nb = gather_points(xyz, idx).double()  # B x M x k x 3
+    c = nb - nb.mean(dim=2, keepdim=True)
+    cov = c.transpose(-1, -2) @ c / k
+    evals, evecs = torch.linalg.eigh(cov)
+    planarity = (evals[..., 1] - evals[..., 0]) / evals[..., 2].clamp_min(1e-12)
+    return torch.cat([evecs[..., 0], planarity[..., None]], dim=-1).to(xyz.dtype)
+
+
+def _skew(v: Tensor) -> Tensor:
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return torch.stack([
+        torch.stack([z, -w, y], -1), torch.stack([w, z, -x], -1), torch.stack([-y, x, z], -1),
+    ], dim=-2)  # fmt: skip
+
+
+def _rodrigues(omega: Tensor) -> Tensor:
+    theta = omega.norm(dim=-1, keepdim=True)[..., None]  # B x 1 x 1
+    K = _skew(omega)
+    small = theta < 1e-8
+    safe = torch.where(small, torch.ones_like(theta), theta)
+    a = torch.where(small, torch.ones_like(theta), torch.sin(safe) / safe)
+    b = torch.where(small, 0.5 * torch.ones_like(theta), (1 - torch.cos(safe)) / (safe * safe))
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(K)
+    return eye + a * K + b * (K @ K)
+
+
+def point_to_plane_step(
+    T: Tensor, src: Tensor, dst: Tensor, normals: Tensor, w: Tensor, point_weight: float
+) -> Tensor:
+    """One Gauss-Newton step on ``sum_i w_i [(n_i . r_i)^2 + point_weight |r_i|^2]``,
+    ``r_i = T src_i - dst_i`` (all float64; ``T [B, 4, 4]``, ``src`` / ``dst`` / ``normals``
+    ``[B, M, 3]``, ``w [B, M]``), with a left update ``T <- exp(xi) T``."""
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    y = src @ R.transpose(1, 2) + t[:, None]  # B x M x 3
+    r = y - dst
+    wn = w / w.sum(dim=1, keepdim=True).clamp_min(1e-12)
+    n = normals
+    J = torch.cat([torch.cross(y, n, dim=-1), n], dim=-1)  # B x M x 6: d(n.r)/d(omega, v)
+    e = (n * r).sum(-1)  # B x M
+    A = torch.einsum("bm,bmi,bmj->bij", wn, J, J)
+    g = torch.einsum("bm,bmi,bm->bi", wn, J, e)
+    if point_weight > 0:
+        Jp = torch.cat([-_skew(y), torch.eye(3, dtype=y.dtype, device=y.device).expand(*y.shape[:2], 3, 3)], dim=-1)
+        A = A + point_weight * torch.einsum("bm,bmki,bmkj->bij", wn, Jp, Jp)
+        g = g + point_weight * torch.einsum("bm,bmki,bmk->bi", wn, Jp, r)
+    damp = 1e-9 * A.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-12)[:, None, None]
+    A = A + damp * torch.eye(6, dtype=A.dtype, device=A.device)
+    xi = -torch.linalg.solve(A, g[..., None])[..., 0]  # B x 6
+    Rd = _rodrigues(xi[:, :3])
+    out = T.clone()
+    out[:, :3, :3] = Rd @ R
+    out[:, :3, 3] = (Rd @ t[..., None])[..., 0] + xi[:, 3:]
+    return out
+
+
+class PlaneHead(nn.Module):
+    """As :class:`KabschHead`, then ``iters`` point-to-plane Gauss-Newton steps over the
+    same correspondences with a second learned weight per keypoint (see the module
+    docstring). forward(tokens, p, q_hat, valid, normals ``[B, M, 3]``) ->
+    ``(dq, weights_plane, T, dq_kabsch)``."""
+
+    def __init__(self, d: int, hidden: int, iters: int = 2, point_weight: float = 0.05):
+        super().__init__()
+        self.iters, self.point_weight = int(iters), float(point_weight)
+        self.mlp = nn.Sequential(nn.Linear(d, hidden), nn.ReLU(), nn.Linear(hidden, 2))
+        with torch.no_grad():
+            self.mlp[-1].weight.mul_(0.01)
+            self.mlp[-1].bias.fill_(0.5413)
+
+    def forward(self, tokens: Tensor, p: Tensor, q_hat: Tensor, valid: Tensor,
+                normals: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+        with torch.autocast(tokens.device.type, enabled=False):
+            v = valid.double()
+            w = (nn.functional.softplus(self.mlp(tokens.float())).double() + 1e-6) * v[..., None]
+            T = weighted_horn(q_hat, p, w[..., 0])
+            dq_kabsch = matrix_to_dual_quat(T).float()
+            src, dst, n = q_hat.double(), p.double(), normals.double()
+            for _ in range(self.iters):
+                T = point_to_plane_step(T, src, dst, n, w[..., 1], self.point_weight)
+            dq = matrix_to_dual_quat(T).float()
+        return dq, w[..., 1].float(), T, dq_kabsch

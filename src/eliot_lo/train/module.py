@@ -226,7 +226,7 @@ class EliotLightningModule(pl.LightningModule):
         if "dq_coarse" in out:  # the first pass of a refining model: supervised alike
             coarse = dual_quat_loss(out["dq_coarse"].float(), batch["dq_gt"].float(), w_d=lc.w_d, w_r=lc.w_r)
             losses["l_d_coarse"], extra = coarse["l_d"], coarse["loss"]
-            if "T_p_q" in batch:
+            if "T_p_q" in batch and "q_hat_coarse" in out:
                 losses["l_corr_coarse"] = correspondence_loss(
                     out["q_hat_coarse"], out["keypoints_p"], out["valid_coarse"], batch["T_p_q"], lc.corr_cap
                 )

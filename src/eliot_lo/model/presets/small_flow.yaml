@@ -32,5 +32,5 @@ transformer:
   dec_dim: 64
   dec_n_query: 256
 head:
-  kind: kabsch
+  kind: plane
   weight_hidden: 64
