@@ -21,7 +21,7 @@ from eliot_lo.sim import (
     simulate_sequence,
 )
 from eliot_lo.sim.trajectory import KITTI_CALIB_00_02
-from eliot_lo.sim.world import BUILDING, CAR, MOVING_CAR, ROAD, TERRAIN
+from eliot_lo.sim.world import BUILDING, CAR, MOVING_CAR, ROAD, TERRAIN, VEGETATION
 
 
 def straight(n: int, step: float = 1.0) -> np.ndarray:
@@ -115,8 +115,46 @@ def test_density_varies_along_the_route():
         assert len(frames) >= 3, kind
         labels = np.concatenate([sim.scan(k).label for k in frames])
         share[kind] = np.mean(labels > TERRAIN)  # not ground
+        share[kind + "_vegetation"] = np.mean(labels == VEGETATION)
     # SemanticKITTI-like town streets (>= 50 % structure), open roads lower but not bare
     assert share["urban"] >= 0.45 and 0.2 <= share["open"] < share["urban"] - 0.1, share
+    assert share["urban_vegetation"] > 0.12 and share["open_vegetation"] > 0.08, share
+
+
+def test_tree_crowns_let_part_of_the_rays_through():
+    from eliot_lo.sim.raycast import make_raycaster
+    from eliot_lo.sim.world import _leaf_templates
+
+    for v, f in _leaf_templates():
+        caster = make_raycaster(v[f].astype(np.float32))
+        for radius, lo, hi in ((0.5, 0.05, 0.4), (0.9, 0.2, 0.7)):  # the middle, the silhouette
+            yz = np.random.default_rng(0).uniform(-radius, radius, size=(3000, 2))
+            yz = yz[np.hypot(yz[:, 0], yz[:, 1]) < radius]
+            origins = np.c_[np.full(len(yz), -3.0), yz].astype(np.float32)
+            dirs = np.broadcast_to(np.float32([1, 0, 0]), origins.shape)
+            t_hit, prim, _ = caster.cast(origins, dirs)
+            passed = np.mean(prim < 0)
+            assert lo < passed < hi, (radius, passed)  # neither a solid ball nor empty
+        assert np.linalg.norm(v, axis=1).max() <= 1.0  # inside the unit ball (corridor margin)
+
+
+def test_raised_sidewalk_kerb_and_grass_noise():
+    from eliot_lo.sim.world import SIDEWALK
+
+    T = straight(30)
+    sim = SequenceSimulator(T, azimuth_bins=1024, seed=2, sensor=load_sensor_config(
+        "hdl64", range_noise_std=0.0, range_bias_std=0.0))
+    world = sim.world
+    assert world.zone_names[0] == "urban"
+    scan = sim.scan(15)
+    h = sim.sensor_config.mount_height
+    z_walk = scan.points[scan.label == SIDEWALK, 2]
+    assert len(z_walk) > 500
+    assert np.median(z_walk) == pytest.approx(-h + world.config.zones["urban"].kerb_height, abs=0.02)
+    # grass: terrain heights off the road vary from vertex to vertex by a few cm
+    xy = np.stack([np.arange(0, 40, 2.0), np.full(20, -25.0)], 1)
+    bumps = np.diff(world.ground_height(xy), 2)
+    assert 0.01 < np.std(bumps) < 0.2
 
 
 def test_fast_driving_gets_an_open_road():
@@ -496,6 +534,31 @@ def test_cli_simulate(tmp_path, capsys):
     assert main(["simulate", "--out", str(out), "--trajectory", "random", "--frames", "5"]) == 2
     err = capsys.readouterr().err
     assert "unknown trajectory" in err and "A:B" in err
+
+
+def test_class_stats_script_on_a_labelled_root(tmp_path):
+    """benchmarks/sim_class_stats.py: shares per class add up, structure share and points."""
+    import importlib.util
+    import json
+
+    T, t = random_drive(4, seed=1)
+    simulate_sequence(tmp_path, "03", T, t, azimuth_bins=256, seed=1, labels=True)
+    simulate_sequence(tmp_path, "04", T, t, azimuth_bins=256, seed=1)  # no labels: skipped
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "sim_class_stats.py"
+    spec = importlib.util.spec_from_file_location("sim_class_stats", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out = tmp_path / "stats.json"
+    assert module.main(["--root", str(tmp_path), "--step", "2", "--json", str(out)]) == 0
+    shares = json.loads(out.read_text())["shares"]
+    assert set(shares) == {"03", "all"}
+    s = shares["03"]
+    classes = {k: v for k, v in s.items() if k not in ("structure", "structure_within", "points_per_scan")}
+    assert sum(classes.values()) == pytest.approx(100.0)
+    ground = sum(classes.get(k, 0.0) for k in ("road", "sidewalk", "terrain"))
+    assert s["structure"] == pytest.approx(100.0 - ground)
+    assert s["points_per_scan"] == pytest.approx(np.mean([len(KittiSequence(tmp_path, "03")[k]) for k in (0, 2)]))
+    assert module.main(["--root", str(tmp_path / "nothing")]) == 2
 
 
 def test_cli_labels_into_a_sequence_without_labels(tmp_path, capsys):

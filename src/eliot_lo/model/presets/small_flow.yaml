@@ -1,7 +1,11 @@
-# `small_flow`: the CPU-trainable ELiOT. The `small` network's set abstraction and
-# transformer, with the paper's FPS-order pairing replaced by a kNN flow embedding over Q's
-# points and the regression head by a weighted-Kabsch head (irfe.mode 'knn', head.kind
-# 'kabsch', see eliot_lo/model/flow.py). Trained with `eliot train --config sim_cpu_flow`.
+# `small_flow`: the CPU-trainable ELiOT (the shipped default weights). The `small`
+# network's set abstraction and transformer encoder, with the paper's FPS-order pairing
+# replaced by a kNN flow embedding over Q's points (irfe.mode 'knn') and the regression head
+# by a point-to-plane Kabsch head over the learned soft correspondences (head.kind 'plane'),
+# plus a second, finer correspondence pass around the first estimate (irfe.refine_radius);
+# see eliot_lo/model/flow.py. Trained with `eliot train --config sim_cpu_flow`.
+# Departures from `small` besides those: radii 0.75 / 1.5 m with 8 / 16 nearest neighbours
+# (a local descriptor at every candidate point), 64-wide encoder, no decoder.
 name: small_flow
 seed: 0
 input:
@@ -17,6 +21,8 @@ irfe:
   mode: knn
   k: 32
   q_points: 1024
+  refine_radius: 1.5
+  refine_k: 24
   radius: 3.0
   mlp: [64, 64]
 pos_encoding:

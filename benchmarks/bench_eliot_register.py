@@ -1,0 +1,131 @@
+"""Does ELiOT register? The learning issue's bar on held-out simulated drives.
+
+Simulates (once; kept in ``--data``) held-out drives that no training preset uses:
+
+* ``07``, ``08``, ``09``, ``10``: the first ``--frames`` frames of the real KITTI trajectories;
+* ``21``, ``22``: ``--trajectory random`` drives with seeds 101 and 102;
+* ``31``: a random drive with hard stops and sharp turns (seed 103, braking up to 8 m/s^2,
+  lateral acceleration up to 6 m/s^2), where a constant-velocity guess is poor;
+* ``41``, ``42``: every 3rd scan of KITTI 07 and 10 (about 3 m between scans at speed).
+
+and runs ``eliot``, ``gicp`` and ``eliot_gicp`` on them with
+:func:`eliot_lo.odometry.benchmark.run_benchmark` (the code of ``eliot benchmark``), plus
+the constant-motion baselines (identity; the mean motion of the training data when
+``--train-root`` is given). Prints one table per group; ``--json`` saves everything.
+
+Example (the figures of the weights README)::
+
+    python3 benchmarks/bench_eliot_register.py --data /tmp/eliot_heldout \\
+        --weights src/eliot_lo/weights/eliot_small_flow_sim_cpu.safetensors --json r.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HELDOUT = {"07": ("07", 0), "08": ("08", 0), "09": ("09", 0), "10": ("10", 0),
+           "21": ("random", 101), "22": ("random", 102)}  # fmt: skip
+HARD = {"31": "hard", "41": "07/3", "42": "10/3"}
+
+
+def _hard_drive(frames: int, seed: int = 103) -> tuple[np.ndarray, np.ndarray]:
+    from eliot_lo.sim.trajectory import random_drive
+
+    return random_drive(frames, seed=seed, max_decel=8.0, max_lateral_accel=6.0)
+
+
+def ensure(root: Path, seq: str, spec, frames: int) -> None:
+    from eliot_lo.sim import load_trajectory, simulate_sequence
+
+    velo = root / "sequences" / seq / "velodyne"
+    if velo.is_dir() and len(list(velo.glob("*.bin"))) >= 2:
+        return
+    if isinstance(spec, tuple):
+        T, t = load_trajectory(spec[0], frames=range(frames), seed=spec[1])
+        seed = spec[1]
+    elif spec == "hard":
+        T, t = _hard_drive(frames)
+        seed = 103
+    else:  # "07/3": every 3rd scan of a KITTI trajectory
+        base, step = spec.split("/")
+        T, t = load_trajectory(base, frames=range(0, frames * int(step), int(step)))
+        seed = 0
+    print(f"[sim] {seq} ({spec}, {len(T)} frames)", file=sys.stderr)
+    simulate_sequence(root, seq, T, t, seed=seed, overwrite=True, progress=False)
+
+
+def baselines(root: Path, seqs: list[str], train_root: Path | None) -> dict[str, dict]:
+    """t_rel / r_rel of standing still and of the mean training motion on ``seqs``."""
+    from eliot_lo.core.geometry import accumulate, axis_angle_to_matrix, make_se3, matrix_to_axis_angle
+    from eliot_lo.core.geometry import relative_motions
+    from eliot_lo.core.metrics import kitti_evaluate
+    from eliot_lo.io.kitti import KittiSequence, lidar_to_camera
+
+    motions = {"identity": np.eye(4)}
+    if train_root is not None:
+        rel = []
+        for d in sorted((train_root / "poses").glob("*.txt")):
+            if d.stem in seqs:
+                continue
+            rel.append(relative_motions(KittiSequence(train_root, d.stem).gt_poses))
+        rel = np.concatenate(rel)
+        rv = matrix_to_axis_angle(rel[:, :3, :3]).mean(axis=0)
+        motions["mean training motion"] = make_se3(axis_angle_to_matrix(rv), rel[:, :3, 3].mean(axis=0))
+    out = {}
+    for name, T in motions.items():
+        per = {}
+        for s in seqs:
+            seq = KittiSequence(root, s)
+            gt = seq.gt_poses
+            est = accumulate(np.broadcast_to(T, (len(gt) - 1, 4, 4)), T_world_first=gt[0])
+            if seq.calib is not None:
+                gt, est = lidar_to_camera(gt, seq.calib.Tr), lidar_to_camera(est, seq.calib.Tr)
+            per[s] = (gt, est)
+        rep = kitti_evaluate(per, lengths=[100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0])
+        out[name] = {s: (r.t_rel, r.r_rel) for s, r in rep.sequences.items()}
+        out[name]["pooled"] = (rep.pooled.t_rel, rep.pooled.r_rel)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root for the held-out drives")
+    ap.add_argument("--weights", type=Path, required=True)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--methods", default="eliot,gicp,eliot_gicp")
+    ap.add_argument("--train-root", type=Path, default=None, help="training root (mean-motion baseline)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--groups", default="heldout,hard")
+    args = ap.parse_args()
+
+    import torch
+
+    from eliot_lo.odometry.benchmark import run_benchmark
+
+    torch.set_num_threads(args.threads)
+    results = {}
+    for group in args.groups.split(","):
+        specs = HELDOUT if group == "heldout" else HARD
+        for seq, spec in specs.items():
+            ensure(args.data, seq, spec, args.frames)
+        seqs = list(specs)
+        table = run_benchmark(args.data, seqs, [m.strip() for m in args.methods.split(",")],
+                              weights=args.weights, progress=False)  # fmt: skip
+        print(f"\n## {group}: {', '.join(f'{s}={specs[s]}' for s in seqs)}")
+        print(table.to_markdown())
+        results[group] = {"table": table.to_dict(), "baselines": baselines(args.data, seqs, args.train_root)}
+        for name, per in results[group]["baselines"].items():
+            cells = " | ".join(f"{s} {v[0]:.2f}/{v[1]:.2f}" for s, v in per.items())
+            print(f"baseline {name}: {cells}")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()
