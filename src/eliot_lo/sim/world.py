@@ -8,17 +8,28 @@ Construction (all deterministic from ``seed`` and the trajectory):
    point ``mount_height`` below the sensor, ``T_world_lidar @ (0, 0, -h)``.
 2. **Zones.** The route is cut into zones (``WorldConfig.zone_length``) whose kind (urban,
    residential, open road as in KITTI 01) is drawn from ``zone_weights``; each kind's
-   :class:`~eliot_lo.sim.config.ZoneConfig` sets the road width and how many buildings,
-   walls/fences/guard rails, poles, signs, trees and parked cars stand per 100 m and side.
-3. **Objects** are boxes, prisms and jittered icospheres ("instances" of unit templates)
-   placed relative to the route's local frame (tangent, left normal). Every part of every
-   object is checked against the whole route with a k-d tree: an object with any footprint
-   point closer than ``corridor_half_width`` to the route is dropped, so nothing stands in
-   the driven corridor, also where the route crosses itself or turns.
+   :class:`~eliot_lo.sim.config.ZoneConfig` sets the road (its half width, and how far its
+   centre lies left of the driven path: the ego drives in the right lane), the sidewalk and
+   kerb, and how many buildings, plot boundaries, trees, bushes, poles, signs, furniture and
+   parked cars stand per 100 m and side.
+3. **Objects** are instances of unit templates (boxes, prisms, jittered icospheres for
+   bushes, extruded irregular hedge pieces, clouds of scattered leaf clumps for tree crowns,
+   slatted fence panels) placed relative to the route's local frame (tangent, left normal),
+   in layers with their own random streams: the kerb and sidewalk slabs; the frontage
+   (buildings, plots fronted by hedges, fences or low walls, guard rails on open roads);
+   street furniture (poles, lamps, signs, bins, benches, cabinets, bollards); vegetation
+   (street and garden trees, bushes, low kerb-side hedges, far trees, tree belts); parked
+   cars (rows at the kerb on both sides, driveways), each car with its own instance id.
+   Every part of every object is checked against the whole route with a k-d tree: an
+   object with any footprint point closer than ``corridor_half_width`` to the route is
+   dropped, so nothing stands in the driven corridor, also where the route crosses itself
+   or turns.
 4. **Ground**: a height field on a global ``ground_cell`` grid; the height at a point is a
    Gaussian-weighted mean (sigma 3 m) of the route's ground heights nearest to it, plus a
    smooth sum-of-sines relief off the road (zero within 3 m of the road edge, growing to
-   the zone's ``terrain_roughness``). Triangles are labelled road, sidewalk or terrain.
+   the zone's ``terrain_roughness``), plus grass: per-vertex height noise (``verge_noise``)
+   from a hash of the grid vertex, so neighbouring tiles agree. Triangles are labelled
+   road, sidewalk or terrain.
 5. **Tiles.** Ground and objects are meshed lazily per ``tile_size`` square tile (cached).
    :meth:`StreetWorld.scene_at` assembles the tiles within reach of the sensor into one
    ray-casting scene, centred on a point snapped to a ``rebuild_step`` grid (float32
@@ -130,19 +141,20 @@ def _sphere_templates(variants: int = 6) -> tuple[tuple[np.ndarray, np.ndarray],
 
 
 @lru_cache(maxsize=1)
-def _leaf_templates(variants: int = 4, leaves: int = 300) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+def _leaf_templates(variants: int = 4, leaves: int = 240) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
     """Tree crowns as clouds of scattered leaf clumps: ``leaves`` small triangles (circumradius
-    about 0.14 of the crown radius, random orientation) in the unit ball, denser towards its surface.
+    0.1-0.19 of the crown radius, random orientation) in the unit ball, denser towards its
+    surface.
 
-    The optical depth through the middle is about 1.5, so part of the rays pass a crown and
-    hit what stands behind it, as through a real tree.
+    About 40 % of the rays aimed at a crown pass it (10-20 % through its middle) and hit what
+    stands behind it, as through a real tree.
     """
     rng = np.random.default_rng(0x1EAF)
     out = []
     for _ in range(variants):
         d = rng.normal(size=(leaves, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        centre = d * (0.9 * rng.random((leaves, 1)) ** 0.3)
+        centre = d * (0.82 * rng.random((leaves, 1)) ** 0.3)  # leaf tips stay inside the unit ball
         nrm = rng.normal(size=(leaves, 3))
         a = np.cross(nrm, rng.normal(size=(leaves, 3)))
         a /= np.linalg.norm(a, axis=1, keepdims=True)
