@@ -2,10 +2,11 @@
 
 Simulates ``--frames`` frames of a trajectory (KITTI 07 by default, or ``random``) with the
 ``--sensor`` preset at ``--azimuth-bins`` columns, writing the KITTI layout into a temporary
-folder exactly as ``eliot simulate`` does. Reports wall-clock frames/s (the whole
-``simulate_sequence`` call, world construction included, and the per-frame loop alone),
-user CPU seconds per frame (meaningful when the machine is shared), points and MB per
-frame. Output: a table, and JSON with ``--json``.
+folder exactly as ``eliot simulate`` does (with ``--labels``, SemanticKITTI label files
+too). Reports wall-clock frames/s (the whole ``simulate_sequence`` call, world construction
+included, and the per-frame loop alone), user CPU seconds per frame and frames per CPU
+second (meaningful when the machine is shared: what one free core would do), points and
+MB per frame, the peak resident memory. Output: a table, and JSON with ``--json``.
 
     python benchmarks/bench_simulator.py                      # 64 x 1024, 200 frames of 07
     python benchmarks/bench_simulator.py --azimuth-bins 2048 --frames 100
@@ -20,7 +21,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
 
 
 def _cpu() -> tuple[float, float]:
@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--moving-vehicles", action="store_true")
     ap.add_argument("--motion-distortion", action="store_true")
+    ap.add_argument("--labels", action="store_true", help="also write labels/NNNNNN.label")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
 
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         # 1) the public call, end to end
         u0, s0 = _cpu()
         t0 = time.perf_counter()
-        seq = simulate_sequence(tmp, "00", T, times, **common)
+        seq = simulate_sequence(tmp, "00", T, times, labels=args.labels, **common)
         wall = time.perf_counter() - t0
         u1, s1 = _cpu()
         files = sorted((seq / "velodyne").glob("*.bin"))
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         "frames_per_s": n / wall,
         "frames_per_s_loop": n / (t_scan + t_write),
         "user_cpu_s_per_frame": (u1 - u0) / n,
+        "frames_per_cpu_s": n / max(u1 - u0 + s1 - s0, 1e-9),
         "sys_cpu_s_per_frame": (s1 - s0) / n,
         "world_build_s": t_world,
         "scan_ms_per_frame": 1e3 * t_scan / n,
@@ -89,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         "points_per_frame": total_bytes / 16 / n,
         "mb_per_frame": total_bytes / n / 2**20,
         "num_objects": sim.world.num_objects,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
     width = max(len(k) for k in res)
     for k, v in res.items():

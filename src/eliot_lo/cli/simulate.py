@@ -27,7 +27,9 @@ def simulate(
         str | None, typer.Option("--frames", "-f", help="Frame range A:B of the trajectory (B exclusive).")
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="World and noise seed.")] = 0,
-    sensor: Annotated[str, typer.Option("--sensor", help="hdl64, vlp16, hdl32 or os128.")] = "hdl64",
+    sensor: Annotated[
+        str, typer.Option("--sensor", help="hdl64 (beam table), hdl64_uniform, vlp16, hdl32 or os128.")
+    ] = "hdl64",
     azimuth_bins: Annotated[
         int | None,
         typer.Option("--azimuth-bins", help="Columns per revolution (preset default: 2048 for hdl64)."),

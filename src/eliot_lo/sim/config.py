@@ -183,7 +183,8 @@ SENSOR_PRESETS: dict[str, SensorConfig] = {
 def load_sensor_config(
     sensor: str | SensorConfig, *, azimuth_bins: int | None = None, **overrides
 ) -> SensorConfig:
-    """A preset name (``hdl64``, ``vlp16``, ``hdl32``, ``os128``) or a config, with overrides."""
+    """A preset name (``hdl64``, ``hdl64_uniform``, ``vlp16``, ``hdl32``, ``os128``) or a config,
+    with overrides."""
     if isinstance(sensor, SensorConfig):
         cfg = sensor
     else:
