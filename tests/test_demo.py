@@ -5,7 +5,7 @@ import json
 import numpy as np
 
 from eliot_lo.cli import main
-from eliot_lo.cli.demo import shipped_weights
+from eliot_lo.odometry.learned import shipped_weights
 
 
 def test_demo_writes_table_and_results(tmp_path, capsys):

@@ -147,7 +147,14 @@ def test_eliot_cli_batched_and_mismatched_weights(sim_root, tmp_path, weights, c
     err = capsys.readouterr().err
     assert code == 2 and "do not match the model config" in err and "bad.safetensors" in err
     assert not (tmp_path / "x").exists()
-    assert main(["odometry", str(sim_root), "-s", "09", "-m", "eliot", "-o", str(tmp_path / "y")]) == 2
+    import eliot_lo.odometry.learned as learned
+
+    real = learned.shipped_weights
+    learned.shipped_weights = lambda: None  # an install without default weights
+    try:
+        assert main(["odometry", str(sim_root), "-s", "09", "-m", "eliot", "-o", str(tmp_path / "y")]) == 2
+    finally:
+        learned.shipped_weights = real
     assert "needs --weights" in capsys.readouterr().err
 
 
@@ -182,7 +189,14 @@ def test_benchmark_cli_table_and_json(sim_root, tmp_path, capsys):
     table = md.read_text().splitlines()
     assert table[0].startswith("| Method | 09 t_rel | 09 r_rel | Avg t_rel | Avg r_rel | ATE m | ms/frame | Hz |")
     assert table[2].split("|")[2].strip() == f"{rep['per_sequence']['gicp']['09']['t_rel']:.2f}"
-    assert main(["benchmark", "--data", str(sim_root), "--sequences", "09", "--methods", "eliot"]) == 2
+    import eliot_lo.odometry.learned as learned
+
+    real = learned.shipped_weights
+    learned.shipped_weights = lambda: None  # an install without default weights
+    try:
+        assert main(["benchmark", "--data", str(sim_root), "--sequences", "09", "--methods", "eliot"]) == 2
+    finally:
+        learned.shipped_weights = real
     assert "needs --weights" in capsys.readouterr().err
 
 

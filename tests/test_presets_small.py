@@ -1,4 +1,5 @@
-"""The CPU demo presets (model ``small``, training ``sim_cpu``) and the weights shipped with them."""
+"""The CPU presets (models ``small`` / ``small_flow``, training ``sim_cpu`` / ``sim_cpu_flow``)
+and the default weights shipped with them."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from eliot_lo.train.config import load_experiment_config
 
 SMALL = Path(str(resources.files("eliot_lo.model").joinpath("presets", "small.yaml")))
 SIM_CPU = Path(str(resources.files("eliot_lo.train").joinpath("presets", "sim_cpu.yaml")))
-WEIGHTS = Path(str(resources.files("eliot_lo").joinpath("weights", "eliot_small_sim_cpu.safetensors")))
+WEIGHTS = Path(str(resources.files("eliot_lo").joinpath("weights", "eliot_small_flow_sim_cpu.safetensors")))
 
 
 def _small_ref() -> str | Path:
@@ -55,17 +56,24 @@ def test_sim_cpu_training_preset_validates_with_the_small_model():
     assert min(cfg.val.segment_lengths) <= 100.0  # 300 frames of 07 are ~200 m
 
 
+def test_sim_cpu_flow_training_preset_validates_with_the_small_flow_model():
+    cfg = load_experiment_config("sim_cpu_flow")
+    assert cfg.model == load_model_config("small_flow")
+    assert cfg.model.irfe.mode == "knn" and cfg.model.head.kind == "plane"
+    assert cfg.loss.w_corr > 0 and "07" not in cfg.data.train_sequences
+
+
 @pytest.mark.skipif(not WEIGHTS.is_file(), reason="weights not exported yet")
-def test_shipped_weights_are_the_small_model_and_register_two_simulated_scans():
+def test_shipped_weights_are_the_small_flow_model_and_register_two_simulated_scans():
     from eliot_lo.sim import SequenceSimulator
 
     cfg = read_config(WEIGHTS)
-    assert cfg == load_model_config(SMALL)
+    assert cfg == load_model_config("small_flow")
     assert WEIGHTS.stat().st_size < 8 * 2**20
     model = load_weights(WEIGHTS)
-    # 1 m straight ahead along +x, as the training sequences drive
+    # 1 m straight ahead along +x
     T_world_lidar = np.stack([make_se3(t=[k * 1.0, 0.0, 0.0]) for k in range(2)])
-    sim = SequenceSimulator(T_world_lidar, np.array([0.0, 0.1]), azimuth_bins=512, seed=0)
+    sim = SequenceSimulator(T_world_lidar, np.array([0.0, 0.1]), azimuth_bins=1024, seed=0)
     scans = [prepare_scan(sim.scan(k).points, cfg.input.num_points, max_range=cfg.input.max_range,
                           min_range=cfg.input.min_range, seed=k) for k in range(2)]
     p, q = (torch.from_numpy(s)[None] for s in scans)
@@ -74,4 +82,4 @@ def test_shipped_weights_are_the_small_model_and_register_two_simulated_scans():
     T_p_q = dual_quat_to_matrix(dq)
     assert np.isfinite(T_p_q).all() and is_se3(T_p_q, atol=1e-5)
     t = T_p_q[:3, 3]
-    assert 0.0 < t[0] < 3.0 and abs(t[1]) < 1.0 and abs(t[2]) < 0.5  # forward, plausible
+    assert abs(t[0] - 1.0) < 0.15 and abs(t[1]) < 0.15 and abs(t[2]) < 0.1, t

@@ -25,13 +25,6 @@ from eliot_lo.cli._options import THREADS_HELP
 DEFAULT_METHODS = "gicp,icp_pt2pl,icp_pt2pt,kiss_icp"
 
 
-def shipped_weights() -> Path | None:
-    """The ELiOT weights shipped with the package, if any (``eliot_lo/weights/*.safetensors``)."""
-    folder = Path(__file__).resolve().parents[1] / "weights"
-    found = sorted(folder.glob("*.safetensors")) if folder.is_dir() else []
-    return found[0] if found else None
-
-
 def demo(
     out: Annotated[Path, typer.Option(help="Folder for the simulated data and all results.")] = Path("eliot_demo"),
     trajectory: Annotated[
@@ -74,6 +67,8 @@ def demo(
         if weights is not None:
             raise EliotError("--weights is for the learned methods, which --no-learned leaves out")
     else:
+        from eliot_lo.odometry.learned import shipped_weights
+
         weights = weights if weights is not None else shipped_weights()
         if weights is None and learned:
             raise EliotError("no ELiOT weights shipped with this install: pass --weights, or --no-learned")

@@ -24,7 +24,7 @@ def odometry(
     ] = "gicp",
     out: Annotated[Path, typer.Option("--out", "-o", help="Results folder (created; replaced with --overwrite).")] = Path("results"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a non-empty results folder.")] = False,
-    weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights (.safetensors) for eliot / eliot_gicp.")] = None,
+    weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights (.safetensors) for eliot / eliot_gicp (default: the shipped ones).")] = None,
     sequence: Annotated[str | None, typer.Option("--sequence", "-s", help="Sequence id of a KITTI root, e.g. 07.")] = None,
     topic: Annotated[str | None, typer.Option("--topic", "-t", help="PointCloud2 topic of a bag (default: the only one).")] = None,
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML/JSON file with the method's settings.")] = None,
@@ -56,7 +56,12 @@ def odometry(
         if weights is not None:
             options["weights"] = weights
         if "weights" not in options:
-            raise EliotError(f"method {key} needs --weights")
+            from eliot_lo.odometry.learned import shipped_weights
+
+            default = shipped_weights()
+            if default is None:
+                raise EliotError(f"method {key} needs --weights (no default weights shipped with this install)")
+            options["weights"] = default
         if device is not None:
             options["device"] = device
         if key == "eliot":

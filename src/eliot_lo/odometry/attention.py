@@ -51,6 +51,11 @@ def pair_attention(model: Any, points_p: np.ndarray, points_q: np.ndarray, *, se
         out = model(
             torch.from_numpy(p)[None].to(device), torch.from_numpy(q)[None].to(device), return_attention=True
         )
+    if "attention" not in out and "q_hat" in out:
+        raise EliotError(
+            "this model has no decoder attention (head.kind 'kabsch' / 'plane' fits the pose to "
+            "its soft correspondences instead); the attention view needs a regression-head model"
+        )
     if "attention" not in out or out["attention"] is None:
         raise EliotError("the model returned no attention maps")
     return {

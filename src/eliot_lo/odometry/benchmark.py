@@ -157,7 +157,11 @@ def run_benchmark(
     options = {str(k).lower(): dict(v) for k, v in (method_options or {}).items()}
     for m in meths:
         if m in LEARNED_METHODS and "weights" not in options.get(m, {}) and weights is None:
-            raise EliotError(f"method {m} needs --weights")
+            from eliot_lo.odometry.learned import shipped_weights
+
+            weights = shipped_weights()
+            if weights is None:
+                raise EliotError(f"method {m} needs --weights (no default weights shipped with this install)")
     if out_dir is not None and not overwrite:  # refuse now, not after the first methods ran
         from eliot_lo.odometry.pipeline import check_results_dir
 

@@ -40,7 +40,26 @@ from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import FrameToFrameEstimator, as_scan
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
 
-__all__ = ["EliotConfig", "EliotEstimator", "EliotGicpConfig", "EliotGicpEstimator", "EliotPredictor"]
+__all__ = [
+    "EliotConfig",
+    "EliotEstimator",
+    "EliotGicpConfig",
+    "EliotGicpEstimator",
+    "EliotPredictor",
+    "SHIPPED_WEIGHTS",
+    "shipped_weights",
+]
+
+#: the package's default ELiOT weights (``eliot_lo/weights/README.md``)
+SHIPPED_WEIGHTS = "eliot_small_flow_sim_cpu.safetensors"
+
+
+def shipped_weights() -> Path | None:
+    """The default weights shipped with the package (:data:`SHIPPED_WEIGHTS`), or None when
+    this install has none; what ``eliot odometry`` / ``benchmark`` / ``demo`` use without
+    ``--weights``."""
+    path = Path(__file__).resolve().parents[1] / "weights" / SHIPPED_WEIGHTS
+    return path if path.is_file() else None
 
 
 class EliotConfig(BaseModel):

@@ -372,7 +372,7 @@ class EliotLightningModule(pl.LightningModule):
     ) -> dict[str, float]:
         """What makes a collapse visible next to ``val/t_rel``: the KITTI metric and losses
         of the two constant predictors on the same validation pairs (``identity``: standing
-        still; ``mean``: the mean training motion), and the correlation of the predicted
+        still; ``mean``: the mean motion of the consecutive training pairs), and the correlation of the predicted
         forward translation (``corr_tx``, LiDAR x) and yaw (``corr_yaw``) with the truth
         over the readable pairs. A model that predicts one motion for every pair has
         correlations near 0 and a t_rel near the ``mean`` baseline's."""
@@ -389,7 +389,9 @@ class EliotLightningModule(pl.LightningModule):
                 out[key] = float(np.corrcoef(a, b)[0, 1]) if ok else 0.0
         if self._baselines is None:
             train: PairDataset = self.trainer.datamodule.train_dataset
-            labels = np.stack([train.label(i) for i in range(len(train))])
+            # consecutive pairs only: the validation pairs are (k, k + 1)
+            rows = np.flatnonzero(train.pairs[:, 2] - train.pairs[:, 1] == 1)
+            labels = np.stack([train.label(int(i)) for i in rows])
             mean = _mean_motion(labels)
             lc = self.cfg.val
             base: dict[str, float] = {}

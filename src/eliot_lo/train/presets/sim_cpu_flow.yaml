@@ -1,5 +1,5 @@
 # CPU training of the `small_flow` network (kNN flow embedding, point-to-plane Kabsch head;
-# see eliot_lo/model/flow.py) on simulated KITTI-layout sequences: about 85 minutes on
+# see eliot_lo/model/flow.py) on simulated KITTI-layout sequences: about 95 minutes on
 # 2 CPU cores. Produced eliot_lo/weights/eliot_small_flow_sim_cpu.safetensors (data
 # commands and the learning curve in eliot_lo/weights/README.md):
 #   R=data/sim_cpu_flow
@@ -40,7 +40,7 @@ optim:
   warmup_steps: 200
   min_lr_ratio: 0.05
 trainer:
-  max_steps: 5000
+  max_steps: 8000
   batch_size: 4
   gradient_clip_val: 1.0
   checkpoint_every_n_steps: 250

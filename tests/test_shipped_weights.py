@@ -1,0 +1,58 @@
+"""The shipped default ELiOT weights register a held-out simulated drive (no collapse)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from eliot_lo.core import geometry as G
+from eliot_lo.errors import EliotError
+
+WEIGHTS = Path(str(resources.files("eliot_lo").joinpath("weights", "eliot_small_flow_sim_cpu.safetensors")))
+# what the sim_cpu_flow preset trains on (eliot_lo/train/presets/sim_cpu_flow.yaml)
+TRAINING = [("00", 800), ("05", 600), ("02", 600), ("06", 600), ("01", 400), ("03", 400), ("04", 271)]
+
+
+def _mean_training_motion() -> np.ndarray:
+    from eliot_lo.sim.trajectory import load_trajectory
+
+    rel = [G.relative_motions(load_trajectory(s, frames=range(n))[0]) for s, n in TRAINING]
+    rel += [G.relative_motions(load_trajectory("random", frames=range(400), seed=sd)[0]) for sd in (11, 12)]
+    rel = np.concatenate(rel)
+    rv = G.matrix_to_axis_angle(rel[:, :3, :3]).mean(axis=0)
+    return G.make_se3(G.axis_angle_to_matrix(rv), rel[:, :3, 3].mean(axis=0))
+
+
+@pytest.mark.skipif(not WEIGHTS.is_file(), reason="weights not exported yet")
+def test_shipped_weights_track_a_held_out_drive(tmp_path):
+    """Held-out simulated KITTI 09 (frames 0-139, ~117 m): the network's own frame-to-frame
+    estimates (no constant-velocity prior, no ICP) beat the constant mean training motion's
+    t_rel at least 5x, and their forward translation follows the truth (r > 0.9)."""
+    from eliot_lo.core.metrics import kitti_evaluate
+    from eliot_lo.io.kitti import KittiSequence, lidar_to_camera
+    from eliot_lo.odometry import make_estimator
+    from eliot_lo.sim import simulate_sequence
+    from eliot_lo.sim.trajectory import load_trajectory
+
+    try:
+        T_world, times = load_trajectory("09", frames=range(140))
+        mean = _mean_training_motion()
+    except EliotError as exc:  # pragma: no cover - without ../shared/data
+        pytest.skip(str(exc))
+    simulate_sequence(tmp_path, "09", T_world, times, progress=False)
+    seq = KittiSequence(tmp_path, "09")
+    est = make_estimator("eliot", weights=WEIGHTS)
+    poses = np.stack([est.register_frame(seq[k]) for k in range(len(seq))])
+    gt = seq.gt_poses
+    rel_est, rel_gt = G.relative_motions(poses), G.relative_motions(gt)
+    r = np.corrcoef(rel_est[:, 0, 3], rel_gt[:, 0, 3])[0, 1]
+    Tr = seq.calib.Tr
+    const = G.accumulate(np.broadcast_to(mean, rel_gt.shape), T_world_first=gt[0])
+    score = {name: kitti_evaluate({"09": (lidar_to_camera(gt, Tr), lidar_to_camera(p, Tr))}, lengths=[100.0]).pooled.t_rel
+             for name, p in (("eliot", poses), ("mean", const))}  # fmt: skip
+    assert r > 0.9, r
+    assert score["eliot"] * 5 <= score["mean"], score
