@@ -92,6 +92,10 @@ def baselines(root: Path, seqs: list[str], train_root: Path | None) -> dict[str,
     return out
 
 
+def _fmt(v) -> str:
+    return "n/a" if v is None else f"{v:.2f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root for the held-out drives")
@@ -121,7 +125,7 @@ def main() -> None:
         print(table.to_markdown())
         results[group] = {"table": table.to_dict(), "baselines": baselines(args.data, seqs, args.train_root)}
         for name, per in results[group]["baselines"].items():
-            cells = " | ".join(f"{s} {v[0]:.2f}/{v[1]:.2f}" for s, v in per.items())
+            cells = " | ".join(f"{s} {_fmt(v[0])}/{_fmt(v[1])}" for s, v in per.items())
             print(f"baseline {name}: {cells}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2, default=float))

@@ -448,6 +448,9 @@ def test_weights_round_trip(tmp_path, small_model, rng):
     with torch.no_grad():
         torch.testing.assert_close(loaded(p, q)["dq"], small_model(p, q)["dq"], atol=0, rtol=0)
     assert [f.name for f in tmp_path.iterdir()] == ["m.safetensors"]
+    from eliot_lo.io.atomic import current_umask
+
+    assert path.stat().st_mode & 0o777 == 0o666 & ~current_umask()  # not safetensors' 0600
 
 
 def test_weights_mismatch_names_the_file(tmp_path, small_model):

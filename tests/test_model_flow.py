@@ -50,6 +50,7 @@ def test_flow_model_output_and_gradients(flow_model, rng):
     assert torch.allclose(out["dq"][:, :4].norm(dim=-1), torch.ones(2), atol=1e-5)
     assert model.decoder is None and model.query_proj is None  # the Kabsch head reads the encoder
     loss = (out["dq"] - dq_gt).norm(dim=-1).mean() + (out["q_hat"] - p[..., :64, :3]).norm(dim=-1).mean()
+    loss = loss + (out["dq_coarse"] - dq_gt).norm(dim=-1).mean()  # the first pass, supervised alike
     model.zero_grad()
     loss.backward()
     dead = [n for n, prm in model.named_parameters() if prm.grad is None or not torch.isfinite(prm.grad).all()
@@ -80,6 +81,7 @@ def test_flow_model_fits_rigid_pairs(rng):
         out = model(p, q)
         loss = dual_quat_loss(out["dq"], dq_gt, w_r=10.0)["loss"]
         loss = loss + correspondence_loss(out["q_hat"], out["keypoints_p"], out["valid"], T_t, 1.0)
+        loss = loss + 0.5 * dual_quat_loss(out["dq_coarse"], dq_gt, w_r=10.0)["loss"]
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -17,6 +17,7 @@ import torch
 from pydantic import ValidationError
 
 from eliot_lo.errors import EliotError
+from eliot_lo.io.atomic import current_umask
 from eliot_lo.model.config import ModelConfig
 from eliot_lo.model.eliot import ELiOT, build_model
 
@@ -39,6 +40,7 @@ def save_weights(model: ELiOT, cfg: ModelConfig | None, path: str | Path) -> Pat
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_file(state, str(tmp), metadata=meta)
+        os.chmod(tmp, 0o666 & ~current_umask())  # safetensors creates 0600 files
         os.replace(tmp, path)
     except Exception as exc:  # OSError, or safetensors' own error type for an unwritable file
         text = str(exc).strip()
