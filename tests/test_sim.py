@@ -576,6 +576,7 @@ def test_cli_labels_into_a_sequence_without_labels(tmp_path, capsys):
     assert len(list((out / "sequences" / "00" / "labels").glob("*.label"))) == 2
 
 
+@pytest.mark.slow  # ~40 s; test_odometry holds GICP on a simulated stretch in a few seconds
 def test_gicp_registers_a_simulated_kitti_07_stretch(tmp_path, kitti_gt_root):
     """benchmarks/sim_gicp_check.py: frame-to-frame GICP on 300 frames, t_rel < 3 %."""
     pytest.importorskip("small_gicp")
