@@ -61,8 +61,7 @@ def ensure(root: Path, seq: str, spec, frames: int) -> None:
 
 def baselines(root: Path, seqs: list[str], train_root: Path | None) -> dict[str, dict]:
     """t_rel / r_rel of standing still and of the mean training motion on ``seqs``."""
-    from eliot_lo.core.geometry import accumulate, axis_angle_to_matrix, make_se3, matrix_to_axis_angle
-    from eliot_lo.core.geometry import relative_motions
+    from eliot_lo.core.geometry import accumulate, mean_motion, relative_motions
     from eliot_lo.core.metrics import kitti_evaluate
     from eliot_lo.io.kitti import KittiSequence, lidar_to_camera
 
@@ -73,9 +72,7 @@ def baselines(root: Path, seqs: list[str], train_root: Path | None) -> dict[str,
             if d.stem in seqs:
                 continue
             rel.append(relative_motions(KittiSequence(train_root, d.stem).gt_poses))
-        rel = np.concatenate(rel)
-        rv = matrix_to_axis_angle(rel[:, :3, :3]).mean(axis=0)
-        motions["mean training motion"] = make_se3(axis_angle_to_matrix(rv), rel[:, :3, 3].mean(axis=0))
+        motions["mean training motion"] = mean_motion(np.concatenate(rel))
     out = {}
     for name, T in motions.items():
         per = {}

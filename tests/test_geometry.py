@@ -126,3 +126,10 @@ def test_core_imports_no_torch_or_matplotlib():
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_mean_motion_of_equal_and_opposite_motions():
+    T = g.make_se3(g.rot_z(0.03) @ g.rot_x(0.01), [1.0, 0.2, -0.1])
+    np.testing.assert_allclose(g.mean_motion(np.stack([T, T, T])), T, atol=1e-12)
+    a, b = g.make_se3(g.rot_z(0.02), [1.0, 0, 0]), g.make_se3(g.rot_z(-0.02), [3.0, 0, 0])
+    np.testing.assert_allclose(g.mean_motion(np.stack([a, b])), g.make_se3(t=[2.0, 0, 0]), atol=1e-12)

@@ -22,9 +22,7 @@ def _mean_training_motion() -> np.ndarray:
 
     rel = [G.relative_motions(load_trajectory(s, frames=range(n))[0]) for s, n in TRAINING]
     rel += [G.relative_motions(load_trajectory("random", frames=range(400), seed=sd)[0]) for sd in (11, 12)]
-    rel = np.concatenate(rel)
-    rv = G.matrix_to_axis_angle(rel[:, :3, :3]).mean(axis=0)
-    return G.make_se3(G.axis_angle_to_matrix(rv), rel[:, :3, 3].mean(axis=0))
+    return G.mean_motion(np.concatenate(rel))
 
 
 @pytest.mark.skipif(not WEIGHTS.is_file(), reason="weights not exported yet")

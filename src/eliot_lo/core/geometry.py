@@ -371,3 +371,11 @@ def dual_quat_to_matrix(dq: np.ndarray) -> np.ndarray:
     """Dual quaternions ``(..., 8)`` -> rigid transforms; normalises first."""
     dq = dual_quat_normalize(dq)
     return make_se3(quat_to_matrix(dq[..., :4]), dual_quat_translation(dq))
+
+
+def mean_motion(T: np.ndarray) -> np.ndarray:
+    """The mean of rigid motions ``(M, 4, 4)``: the mean translation and the rotation of the
+    mean rotation vector (close enough to the Karcher mean for frame-to-frame rotations)."""
+    T = np.asarray(T, dtype=np.float64)
+    rv = matrix_to_axis_angle(T[:, :3, :3]).mean(axis=0)
+    return make_se3(axis_angle_to_matrix(rv), T[:, :3, 3].mean(axis=0))

@@ -47,7 +47,7 @@ from eliot_lo.model.config import ModelConfig
 from eliot_lo.model.encoding import PositionalEncoding
 from eliot_lo.model.head import PoseHead
 from eliot_lo.model.pointnet2 import SetAbstractionMSG
-from eliot_lo.model.flow import FlowEmbedding, KabschHead, PlaneHead, RefineStage, local_normals
+from eliot_lo.model.flow import FlowEmbedding, KabschHead, PlaneHead, RefineStage, fit_pose, local_normals
 from eliot_lo.model.sampling import farthest_point_sample, gather_points
 from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
@@ -321,25 +321,16 @@ class ELiOT(nn.Module):
         n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
         s = torch.cat([feat_p.pos, e, feat_p.features, flow, n_feat], dim=-1)
         memory = self.encoder(self.irfe_proj(s))  # B x M x d
-        if isinstance(self.head, PlaneHead):
-            n_p = feat_p.normals[..., :3]
-            dq, weights, T1, dq_k = self.head(memory, feat_p.xyz, q_hat, valid, n_p)
-            result = {"dq": dq, "q_hat": q_hat, "weights": weights, "valid": valid,
-                      "keypoints_p": feat_p.xyz, "dq_coarse": dq_k}  # fmt: skip
-            if self.refine is not None:
-                dq2, q_hat2, valid2, w2 = self.refine(
-                    memory, feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, T1, n_p
-                )
-                result.update(dq=dq2, q_hat=q_hat2, valid=valid2, weights=w2, dq_coarse=dq,
-                              q_hat_coarse=q_hat, valid_coarse=valid)  # fmt: skip
-            return result
-        if isinstance(self.head, KabschHead):
-            dq, weights, T1 = self.head(memory, feat_p.xyz, q_hat, valid)
+        if isinstance(self.head, (KabschHead, PlaneHead)):
+            n_p = normals[..., :3]
+            dq, weights, T1, dq_k = fit_pose(self.head, memory, feat_p.xyz, q_hat, valid, n_p)
             result = {"dq": dq, "q_hat": q_hat, "weights": weights, "valid": valid,
                       "keypoints_p": feat_p.xyz}  # fmt: skip
-            if self.refine is not None:  # the refined pose is the output; the coarse one is kept
+            if dq_k is not None:  # the plane head's Kabsch start
+                result["dq_coarse"] = dq_k
+            if self.refine is not None:  # the refined pose is the output; the first one is kept
                 dq2, q_hat2, valid2, w2 = self.refine(
-                    memory, feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, T1
+                    memory, feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, T1, n_p
                 )
                 result.update(dq=dq2, q_hat=q_hat2, valid=valid2, weights=w2, dq_coarse=dq,
                               q_hat_coarse=q_hat, valid_coarse=valid)  # fmt: skip

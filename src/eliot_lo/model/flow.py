@@ -54,6 +54,7 @@ __all__ = [
     "KabschHead",
     "PlaneHead",
     "RefineStage",
+    "fit_pose",
     "local_normals",
     "point_to_plane_step",
     "weighted_horn",
@@ -204,10 +205,7 @@ class RefineStage(nn.Module):
         p_in_q = p @ T_q_p[:, :3, :3].transpose(1, 2) + T_q_p[:, None, :3, 3]
         e, q_hat, valid = self.flow(p_in_q, f, q_points, g)
         tok = torch.cat([tokens, e.to(tokens.dtype)], dim=-1)
-        if isinstance(self.head, PlaneHead):
-            dq, w, _, _ = self.head(tok, p, q_hat, valid, normals)
-        else:
-            dq, w, _ = self.head(tok, p, q_hat, valid)
+        dq, w, _, _ = fit_pose(self.head, tok, p, q_hat, valid, normals)
         return dq, q_hat, valid, w
 
 
@@ -300,3 +298,15 @@ class PlaneHead(nn.Module):
                 T = point_to_plane_step(T, src, dst, n, w[..., 1], self.point_weight)
             dq = matrix_to_dual_quat(T).float()
         return dq, w[..., 1].float(), T, dq_kabsch
+
+
+def fit_pose(
+    head: KabschHead | PlaneHead, tokens: Tensor, p: Tensor, q_hat: Tensor, valid: Tensor,
+    normals: Tensor | None,
+) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:  # fmt: skip
+    """Either head's pose fit -> ``(dq, weights, T, dq_kabsch)``; ``dq_kabsch`` is the
+    :class:`PlaneHead`'s Kabsch start (None for a :class:`KabschHead`, whose ``dq`` it is)."""
+    if isinstance(head, PlaneHead):
+        return head(tokens, p, q_hat, valid, normals)
+    dq, w, T = head(tokens, p, q_hat, valid)
+    return dq, w, T, None

@@ -57,15 +57,6 @@ def _yaw(T: np.ndarray) -> np.ndarray:
     return np.arctan2(T[:, 1, 0], T[:, 0, 0])
 
 
-def _mean_motion(T: np.ndarray) -> np.ndarray:
-    """The mean of motions ``(M, 4, 4)``: mean translation, rotation of the mean rotation
-    vector (exact enough for the small frame-to-frame rotations of odometry)."""
-    from eliot_lo.core.geometry import axis_angle_to_matrix, make_se3, matrix_to_axis_angle
-
-    rv = matrix_to_axis_angle(T[:, :3, :3]).mean(axis=0)
-    return make_se3(axis_angle_to_matrix(rv), T[:, :3, 3].mean(axis=0))
-
-
 def correspondence_loss(
     q_hat: torch.Tensor, p: torch.Tensor, valid: torch.Tensor, T_p_q: torch.Tensor, cap: float
 ) -> torch.Tensor:
@@ -376,7 +367,7 @@ class EliotLightningModule(pl.LightningModule):
         forward translation (``corr_tx``, LiDAR x) and yaw (``corr_yaw``) with the truth
         over the readable pairs. A model that predicts one motion for every pair has
         correlations near 0 and a t_rel near the ``mean`` baseline's."""
-        from eliot_lo.core.geometry import matrix_to_dual_quat
+        from eliot_lo.core.geometry import matrix_to_dual_quat, mean_motion
 
         n = len(dataset)
         gt = np.stack([dataset.label(i) for i in range(n)])
@@ -392,7 +383,7 @@ class EliotLightningModule(pl.LightningModule):
             # consecutive pairs only: the validation pairs are (k, k + 1)
             rows = np.flatnonzero(train.pairs[:, 2] - train.pairs[:, 1] == 1)
             labels = np.stack([train.label(int(i)) for i in rows])
-            mean = _mean_motion(labels)
+            mean = mean_motion(labels)
             lc = self.cfg.val
             base: dict[str, float] = {}
             dq_gt = matrix_to_dual_quat(gt)
