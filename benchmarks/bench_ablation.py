@@ -45,6 +45,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--rows", default=",".join(ROWS))
     ap.add_argument("--sequences", default="07,08,09,10")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="trainer.threads of every row (default: the preset's)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
@@ -54,6 +56,8 @@ def main() -> None:
     for row in args.rows.split(","):
         run = args.out / row.replace("+", "plus_")
         over = ROWS[row] + [f"trainer.max_steps={args.steps}", f"val.every_n_steps={args.steps}"]
+        if args.threads is not None:
+            over.append(f"trainer.threads={args.threads}")
         t0 = time.perf_counter()
         if not (run / "model.safetensors").is_file():
             cmd = ["eliot", "train", "--config", "sim_cpu_flow", "--data", str(args.train_root),

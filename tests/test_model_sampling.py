@@ -129,3 +129,45 @@ def test_ball_query_pads_with_first_hit(rng):
     xyz = torch.from_numpy(rng.uniform(-10, 10, (1, 40, 3)).astype(np.float32))
     idx = S.ball_query(xyz, xyz[:, :5], 0.01, 6)  # each ball holds only its centre
     assert idx[0].tolist() == [[i] * 6 for i in range(5)]
+
+
+def test_knn_within_equals_a_knn_query_with_that_radius(rng):
+    xyz = torch.from_numpy(rng.normal(0, 3, (2, 700, 3)).astype(np.float32))
+    ctr = xyz[:, ::7].contiguous()
+    shared = S.knn_query(xyz, ctr, 16)
+    for k, r in [(8, 0.75), (16, 1.5), (4, 0.3)]:
+        assert torch.equal(S.knn_within(xyz, ctr, shared, k, r), S.knn_query(xyz, ctr, k, r))
+
+
+@pytest.mark.skipif(S._fpsample is None, reason="needs fpsample (eliot-lo[fast])")
+def test_bucket_fps_spreads_keypoints_like_exact_fps(rng):
+    from scipy.spatial import cKDTree
+
+    xyz = torch.from_numpy(rng.normal(0, 10, (2, 4096, 3)).astype(np.float32) * [1, 1, 0.1])
+    idx = S.bucket_fps(xyz, 512)
+    exact = S.farthest_point_sample(xyz, 512)
+    assert idx.shape == (2, 512) and idx.dtype == torch.long
+    for b in range(2):
+        assert len(set(idx[b].tolist())) == 512 and int(idx[b].max()) < 4096
+        pts = xyz[b].numpy()
+        cover = cKDTree(pts[idx[b].numpy()]).query(pts)[0].max()
+        cover_exact = cKDTree(pts[exact[b].numpy()]).query(pts)[0].max()
+        assert cover < 1.15 * cover_exact  # a farthest-point sample, not a random one
+        rand = cKDTree(pts[rng.choice(4096, 512, replace=False)]).query(pts)[0].max()
+        assert cover < 0.8 * rand
+
+
+def test_fps_sampler_setting_reaches_the_set_abstraction():
+    from eliot_lo.model.config import SetAbstractionConfig
+    from eliot_lo.model.pointnet2 import SetAbstractionMSG
+
+    with pytest.raises(ValueError, match="fps"):
+        SetAbstractionConfig(fps="quick")
+    with pytest.raises(ValueError, match="fps sampler"):
+        SetAbstractionMSG(8, [1.0], [4], [[8]], 0, fps="quick")
+    xyz = torch.randn(1, 300, 3)
+    sa = SetAbstractionMSG(64, [1.0], [4], [[8]], 0, fps="bucket")
+    if S._fpsample is not None:
+        assert torch.equal(sa.sample(xyz), S.bucket_fps(xyz, 64))
+    sa_ref = SetAbstractionMSG(64, [1.0], [4], [[8]], 0, backend="reference", fps="bucket")
+    assert torch.equal(sa_ref.sample(xyz), S.fps_reference(xyz, 64))  # reference: exact FPS

@@ -103,6 +103,15 @@ class SetAbstractionConfig(_Section):
     backend: Literal["auto", "reference"] = Field("auto", description=(
         "'auto': fast FPS / ball query for the tensor's device (fpsample + k-d tree on CPU, "
         "chunked tensor ops on GPU), all exactly equal to 'reference' (brute force torch)."))
+    fps: Literal["exact", "bucket"] = Field("exact", description=(
+        "Keypoint sampler. 'exact': farthest point sampling as PointNet++ defines it (the "
+        "paper's; keypoint i is the i-th FPS pick, which the paper's FPS-order pairing relies "
+        "on). 'bucket': the QuickFPS bucket algorithm (fpsample.bucket_fps_kdline_sampling, "
+        "height 5) on CPU, a farthest-point sample of the same coverage (largest distance of a "
+        "point to its nearest keypoint 0.83 m against 0.82 m on a simulated 4096-point scan, "
+        "512 keypoints) in ~1.6 ms instead of ~5.5 ms, but other indices in another order: "
+        "for irfe.mode 'knn', whose tokens do not depend on the keypoint order; exact FPS on "
+        "GPUs and without fpsample."))
     q_centres: Literal["own", "p_keypoints"] = Field("own", description=(
         "Where Q's raw features g_i of the IRFE token S_i = [gamma(p_i), gamma(q_i), f_i, g_i] "
         "are taken. 'own' (the paper): around Q's own FPS keypoints q_i, so token i pairs "

@@ -48,12 +48,13 @@ from eliot_lo.model.encoding import PositionalEncoding
 from eliot_lo.model.head import PoseHead
 from eliot_lo.model.pointnet2 import SetAbstractionMSG
 from eliot_lo.model.flow import FlowEmbedding, KabschHead, PlaneHead, RefineStage, fit_pose, local_normals
-from eliot_lo.model.sampling import farthest_point_sample, gather_points
+from eliot_lo.model.sampling import gather_points, knn_query
 from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
 __all__ = ["ELiOT", "ScanFeatures", "build_model", "hash_order", "pair_autocast"]
 
 # odd 64-bit mixing constants (as signed int64) for the point-order hash
+NORMAL_K = 16  # neighbours of a keypoint's PCA normal (irfe.mode "knn")
 _MIX = (-7046029254386353131, -4658895280553007687, 7640891576956012809, -2685821657736338717)
 
 
@@ -238,13 +239,17 @@ class ELiOT(nn.Module):
         cand = cand_feats = normals = None
         if self.flow is not None:
             # keypoints (P's role) and candidate points (Q's role), both with kNN grouping
-            fps_idx = farthest_point_sample(xyz, self.sa.n_key, self.sa.backend).to(xyz.device)
+            fps_idx = self.sa.sample(xyz)
             new_xyz = gather_points(xyz, fps_idx)
             stride = max(1, xyz.shape[1] // self.flow_points)
             cand = xyz[:, ::stride][:, : self.flow_points].contiguous()  # B x N_c x 3
-            both = self.sa.features_knn(xyz, feats, torch.cat([new_xyz, cand], dim=1))
-            new_feats, cand_feats = both[:, : new_xyz.shape[1]], both[:, new_xyz.shape[1] :]
-            normals = local_normals(xyz, new_xyz, 16)
+            centres = torch.cat([new_xyz, cand], dim=1)
+            m = new_xyz.shape[1]
+            # one k-d tree query serves both grouping scales and the normals' 16 neighbours
+            nb = knn_query(xyz, centres, max(max(self.sa.nsamples), NORMAL_K))
+            both = self.sa.features_knn(xyz, feats, centres, nb)
+            new_feats, cand_feats = both[:, :m], both[:, m:]
+            normals = local_normals(xyz, new_xyz, NORMAL_K, nb[:, :m])
         else:
             new_xyz, new_feats, fps_idx = self.sa(xyz, feats)
         index = fps_idx if order is None else order.gather(1, fps_idx)
@@ -406,6 +411,7 @@ def build_model(cfg: ModelConfig | str) -> ELiOT:
         in_features=cfg.input.in_features,
         normalize_xyz=sa_cfg.normalize_xyz,
         backend=sa_cfg.backend,
+        fps=sa_cfg.fps,
     )
     pe_args = dict(
         kind=pe.kind, gauss_scale=pe.gauss_scale, normalize=pe.normalize, bounds=pe.bounds,

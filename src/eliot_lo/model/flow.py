@@ -108,9 +108,15 @@ class FlowEmbedding(nn.Module):
         cand = gather_points(q_points, idx)  # B x M x K x 3
         offset = cand - p[:, :, None, :]
         gq = gather_points(self.proj_g(g), idx)  # B x M x K x H
-        h = self.mlp(self.proj_f(f)[:, :, None, :] + gq + self.proj_x(offset))  # B x M x K x H
-        neg = torch.finfo(h.dtype).min
-        e = h.masked_fill(~mask[..., None], neg).amax(dim=2)  # B x M x H
+        # first layer: proj_g(g_j) + proj_x(q_j - p_i) in one addmm, + proj_f(f_i) broadcast
+        H = gq.shape[-1]
+        x0 = torch.addmm(
+            gq.reshape(-1, H), offset.reshape(-1, 3).to(gq.dtype), self.proj_x.weight.t().to(gq.dtype)
+        ).view(gq.shape)
+        h = self.mlp(x0 + self.proj_f(f)[:, :, None, :])  # B x M x K x H
+        # the max pool needs no mask: the ball query pads a row with its first hit (the same
+        # h), and rows with no hit at all (valid False) are zeroed below
+        e = h.amax(dim=2)  # B x M x H
         valid = mask.any(dim=-1)  # B x M
         e = torch.where(valid[..., None], e, torch.zeros_like(e))
         s = self.score(torch.relu(h + self.score_e(e)[:, :, None, :]))[..., 0]
@@ -210,12 +216,13 @@ class RefineStage(nn.Module):
 
 
 @torch.no_grad()
-def local_normals(xyz: Tensor, centers: Tensor, k: int = 16) -> Tensor:
+def local_normals(xyz: Tensor, centers: Tensor, k: int = 16, neighbours: Tensor | None = None) -> Tensor:
     """Surface normals at ``centers [B, M, 3]`` from the PCA of their ``k`` nearest points of
     ``xyz [B, N, 3]`` -> ``[B, M, 4]``: the unit normal (the smallest eigenvector, sign
     arbitrary) and the planarity ``(l2 - l1) / l3`` of the eigenvalues ``l1 <= l2 <= l3``
-    (1 for a plane, 0 for a line or an isotropic blob)."""
-    idx = knn_query(xyz, centers, k)
+    (1 for a plane, 0 for a line or an isotropic blob). ``neighbours``: the centres'
+    nearest-first neighbour list ``[B, M, K >= k]`` when the caller has one."""
+    idx = knn_query(xyz, centers, k) if neighbours is None else neighbours[..., :k]
     nb = gather_points(xyz, idx).double()  # B x M x k x 3
     c = nb - nb.mean(dim=2, keepdim=True)
     cov = c.transpose(-1, -2) @ c / k

@@ -19,9 +19,11 @@ from torch.nn import functional as F
 
 from eliot_lo.model.sampling import (
     ball_query_multi,
+    bucket_fps,
     farthest_point_sample,
     gather_points,
     knn_query,
+    knn_within,
 )
 
 __all__ = ["PointwiseMLP", "SetAbstractionMSG", "last_axis_norm"]
@@ -87,6 +89,7 @@ class SetAbstractionMSG(nn.Module):
         in_features: int,
         normalize_xyz: bool = False,
         backend: str = "auto",
+        fps: str = "exact",
     ):
         super().__init__()
         self.n_key = n_key
@@ -95,12 +98,21 @@ class SetAbstractionMSG(nn.Module):
         self.in_features = in_features
         self.normalize_xyz = normalize_xyz
         self.backend = backend
+        if fps not in ("exact", "bucket"):
+            raise ValueError(f"unknown fps sampler {fps!r} ('exact' or 'bucket')")
+        self.fps = fps
         self.mlps = nn.ModuleList(PointwiseMLP([3 + in_features, *m]) for m in mlps)
         self.out_dim = sum(m[-1] for m in mlps)
 
+    def sample(self, xyz: Tensor) -> Tensor:
+        """Keypoint indices ``[B, n_key]`` by the configured sampler (``set_abstraction.fps``)."""
+        if self.fps == "bucket" and self.backend == "auto":
+            return bucket_fps(xyz, self.n_key).to(xyz.device)
+        return farthest_point_sample(xyz, self.n_key, self.backend).to(xyz.device)
+
     def sample_and_group_indices(self, xyz: Tensor) -> tuple[Tensor, list[Tensor]]:
         """FPS indices ``[B, n_key]`` and ball-query indices ``[B, n_key, nsample_j]`` per scale."""
-        fps_idx = farthest_point_sample(xyz, self.n_key, self.backend)
+        fps_idx = self.sample(xyz)
         centers = gather_points(xyz, fps_idx)
         groups = ball_query_multi(xyz, centers, self.radii, self.nsamples, self.backend)
         return fps_idx, [g.to(xyz.device) for g in groups]
@@ -123,12 +135,20 @@ class SetAbstractionMSG(nn.Module):
         groups = ball_query_multi(xyz, centers, self.radii, self.nsamples, self.backend)
         return self._pool(xyz, features, centers, [g.to(xyz.device) for g in groups])
 
-    def features_knn(self, xyz: Tensor, features: Tensor | None, centers: Tensor) -> Tensor:
+    def features_knn(
+        self, xyz: Tensor, features: Tensor | None, centers: Tensor, neighbours: Tensor | None = None
+    ) -> Tensor:
         """As :meth:`features_at`, grouping each scale's ``nsample`` *nearest* points within
         its radius (:func:`~eliot_lo.model.sampling.knn_query`) instead of the first ones in
-        index order: one vectorised k-d tree query per scale, for the thousands of centres
-        of ``irfe.mode = "knn"`` (Q's candidates)."""
-        groups = [knn_query(xyz, centers, k, r) for r, k in zip(self.radii, self.nsamples)]
+        index order: one vectorised k-d tree query for all scales, for the thousands of
+        centres of ``irfe.mode = "knn"`` (Q's candidates). ``neighbours``: a nearest-first
+        neighbour list ``[B, M, K >= max(nsample)]`` of the centres, when the caller has one
+        (shared with the normals)."""
+        if neighbours is None:
+            neighbours = knn_query(xyz, centers, max(self.nsamples))
+        groups = [
+            knn_within(xyz, centers, neighbours, k, r) for r, k in zip(self.radii, self.nsamples)
+        ]
         return self._pool(xyz, features, centers, groups)
 
     def _pool(

@@ -59,11 +59,13 @@ def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> n
     if pts.shape[1] == 3:
         pts = np.column_stack([pts, np.zeros(len(pts), dtype=pts.dtype)])
     pts = np.ascontiguousarray(pts, dtype=np.float32)
-    finite = np.isfinite(pts).all(axis=1)
-    if not finite.all():
-        pts = pts[finite]
-    absurd = int(np.count_nonzero(np.abs(pts[:, :3]).max(axis=1, initial=0.0) > MAX_COORDINATE))
-    if absurd:
+    # flat reductions first (a clean scan of 120k points: ~0.3 ms); the per-row passes
+    # (~9 ms: reductions along a 4-wide axis) only when a row has to be dropped or counted
+    if not np.isfinite(pts).all():
+        pts = pts[np.isfinite(pts).all(axis=1)]
+    xyz = pts[:, :3]
+    if len(pts) and max(-float(xyz.min()), float(xyz.max())) > MAX_COORDINATE:
+        absurd = int(np.count_nonzero(np.abs(xyz).max(axis=1) > MAX_COORDINATE))
         raise EliotError(
             f"{what}: {absurd} of {len(pts)} points lie beyond {MAX_COORDINATE:g} m "
             "(not a LiDAR scan: a damaged file, or the wrong format or dtype?)"

@@ -46,6 +46,7 @@ trainer:
   checkpoint_every_n_steps: 250
   log_every_n_steps: 10
   progress_bar: false
+  precision: bf16-mixed      # AMX bf16 matmuls: ~2x the steps/s of 32-true here
   threads: 2
 val:
   every_n_steps: 500
