@@ -9,7 +9,9 @@ with :func:`eliot_lo.odometry.benchmark.run_benchmark`):
 2. ``+balance``: the same with ``w_r = 10`` and lr 2e-4 (the issue's best regression recipe);
 3. ``+flow``: kNN flow embedding + weighted-Kabsch head (correspondence loss on);
 4. ``+plane``: the point-to-plane head over the same correspondences;
-5. ``+refine``: a second correspondence pass (the shipped ``small_flow``).
+5. ``+refine``: a second correspondence pass (the shipped ``small_flow``);
+6. ``learned weighting``: ``+refine`` with homoscedastic loss weights instead of the fixed
+   ``w_r = 10`` (the loss-balance choice, measured).
 
 The constant-motion baselines are printed next to them (benchmarks/bench_eliot_register.py).
 
@@ -34,6 +36,7 @@ ROWS = {
     "+flow": ["model.head.kind=kabsch", "model.irfe.refine_radius=null"],
     "+plane": ["model.irfe.refine_radius=null"],
     "+refine": [],
+    "learned weighting": ["loss.weighting=learned"],
 }
 
 
@@ -54,7 +57,7 @@ def main() -> None:
 
     results = {}
     for row in args.rows.split(","):
-        run = args.out / row.replace("+", "plus_")
+        run = args.out / row.replace("+", "plus_").replace(" ", "_")
         over = ROWS[row] + [f"trainer.max_steps={args.steps}", f"val.every_n_steps={args.steps}"]
         if args.threads is not None:
             over.append(f"trainer.threads={args.threads}")
