@@ -21,7 +21,7 @@ from eliot_lo.sim import (
     simulate_sequence,
 )
 from eliot_lo.sim.trajectory import KITTI_CALIB_00_02
-from eliot_lo.sim.world import BUILDING, CAR, MOVING_CAR, ROAD, TERRAIN, VEGETATION
+from eliot_lo.sim.surfaces import BUILDING, CAR, MOVING_CAR, ROAD, TERRAIN, VEGETATION
 
 
 def straight(n: int, step: float = 1.0) -> np.ndarray:
@@ -123,7 +123,7 @@ def test_density_varies_along_the_route():
 
 def test_tree_crowns_let_part_of_the_rays_through():
     from eliot_lo.sim.raycast import make_raycaster
-    from eliot_lo.sim.world import _leaf_templates
+    from eliot_lo.sim.templates import _leaf_templates
 
     for v, f in _leaf_templates():
         caster = make_raycaster(v[f].astype(np.float32))
@@ -139,7 +139,7 @@ def test_tree_crowns_let_part_of_the_rays_through():
 
 
 def test_raised_sidewalk_kerb_and_grass_noise():
-    from eliot_lo.sim.world import SIDEWALK
+    from eliot_lo.sim.surfaces import SIDEWALK
 
     T = straight(30)
     sim = SequenceSimulator(T, azimuth_bins=1024, seed=2, sensor=load_sensor_config(
@@ -373,7 +373,7 @@ def test_same_seed_gives_byte_identical_files(tmp_path):
 def test_labels_round_trip_with_semantic_kitti_ids_and_car_instances(tmp_path):
     from eliot_lo.io.labels import GROUND_IDS, read_scan_labels
     from eliot_lo.sim import semantic_kitti_labels
-    from eliot_lo.sim.world import SEMANTIC_KITTI_IDS
+    from eliot_lo.sim.surfaces import SEMANTIC_KITTI_IDS
 
     T, t = random_drive(6, seed=2)
     world = WorldConfig(moving_vehicle_rate=30.0)

@@ -215,10 +215,12 @@ def _first_error(exc: Exception) -> str:
 
 
 class ZoneConfig(BaseModel):
-    """How densely one kind of stretch (urban street, residential, open road) is furnished.
+    """How densely one kind of stretch (urban street, residential, open road) is furnished,
+    and where its objects stand.
 
     Rates are per 100 m of route and per side of the road; ranges are ``(low, high)`` of a
-    uniform draw. Lateral distances are from the driven path: the road is
+    uniform draw; ``*_prob`` and ``*_share`` are probabilities per object or stretch. The
+    placement fields after ``verge_noise`` are read by :mod:`eliot_lo.sim.layout`. Lateral distances are from the driven path: the road is
     ``road_half_width`` wide each side, then a raised sidewalk of ``sidewalk_width`` behind a
     kerb of ``kerb_height``; building setbacks and plot boundaries are measured from the back
     of the sidewalk (the road edge where there is none).
@@ -253,16 +255,54 @@ class ZoneConfig(BaseModel):
     furniture: float = Field(0.0, ge=0, description="bins, benches, cabinets, bollards (other-object)")
     parked_cars: float = Field(0.0, ge=0)
     driveway_cars: float = Field(0.0, ge=0, description="cars parked off the road, in driveways")
-    far_trees: float = Field(0.0, ge=0, description="trees 15-60 m from the road")
+    far_trees: float = Field(0.0, ge=0, description="trees far_tree_offset from the road")
     terrain_roughness: float = Field(0.3, ge=0, description="height variation off the road (m)")
     verge_noise: float = Field(0.04, ge=0, description="grass height noise off the road, 1 sigma (m)")
+
+    # placement: where objects stand and how they are spaced (m, from the road edge or the
+    # back of the sidewalk as named); the same in every default zone kind
+    building_row_gap: tuple[float, float] = (0.3, 3.0)  # between neighbouring buildings
+    boundary_offset: tuple[float, float] = (0.1, 0.5)  # plot boundary behind the sidewalk
+    open_boundary_offset: tuple[float, float] = (2.0, 8.0)  # the same on open roads
+    gate_prob: float = Field(0.6, ge=0, le=1, description="built plots with a gate in the boundary")
+    gate_width: tuple[float, float] = (1.0, 3.0)
+    guardrail_offset: tuple[float, float] = (0.3, 1.0)  # open roads: behind the road edge
+    wall_height: tuple[float, float] = (0.6, 2.2)
+    fence_height: tuple[float, float] = (1.0, 2.0)
+    slatted_prob: float = Field(0.6, ge=0, le=1, description="fences of slats (else solid panels)")
+    hedge_height: tuple[float, float] = (0.8, 2.5)
+    hedge_width: tuple[float, float] = (0.6, 1.4)
+    pole_offset: tuple[float, float] = (0.3, 1.0)  # behind the road edge
+    lamp_prob: float = Field(0.5, ge=0, le=1, description="poles with a lamp arm")
+    sign_offset: tuple[float, float] = (0.2, 0.8)  # behind the road edge
+    street_tree_offset: tuple[float, float] = (0.5, 1.2)  # in the sidewalk, behind the road edge
+    verge_tree_offset: tuple[float, float] = (1.0, 4.0)  # no sidewalk: crown edge behind the road edge
+    garden_tree_offset: tuple[float, float] = (1.5, 10.0)  # crown edge behind the sidewalk
+    far_tree_offset: tuple[float, float] = (15.0, 60.0)  # crown edge behind the sidewalk
+    kerb_bush_share: float = Field(0.6, ge=0, le=1, description="bushes at the kerb (else in gardens)")
+    kerb_bush_offset: tuple[float, float] = (0.6, 1.0)  # behind the road edge
+    garden_bush_offset: tuple[float, float] = (0.8, 5.0)  # behind the sidewalk
+    kerb_hedge_length: tuple[float, float] = (5.0, 25.0)
+    kerb_hedge_gap: tuple[float, float] = (2.0, 10.0)
+    kerb_hedge_height: tuple[float, float] = (0.5, 1.2)
+    kerb_hedge_width: tuple[float, float] = (0.5, 0.9)
+    belt_length: tuple[float, float] = (30.0, 150.0)  # a stretch lined by a tree belt
+    belt_tree_spacing: tuple[float, float] = (2.5, 6.0)
+    belt_bush_prob: float = Field(0.7, ge=0, le=1, description="belt trees with a bush before them")
+    parked_row_gap: tuple[float, float] = (4.8, 6.5)  # between the cars of a row at the kerb
+    parked_row_share: float = Field(
+        0.75, ge=0, le=1, description="gaps between parked cars that continue a row"
+    )
+    parked_reversed_prob: float = Field(0.1, ge=0, le=1, description="parked cars facing the other way")
+    driveway_offset: tuple[float, float] = (0.5, 2.0)  # behind the sidewalk
 
     @model_validator(mode="after")
     def _check(self) -> ZoneConfig:
         if self.hedge_prob + self.fence_prob + self.front_wall_prob > 1.0 + 1e-9:
             raise ValueError("hedge_prob + fence_prob + front_wall_prob must be <= 1")
-        for name in ("road_half_width", "sidewalk_width", "building_length", "building_depth",
-                     "building_height", "building_setback", "gap_length", "belt_offset"):
+        for name, field in type(self).model_fields.items():
+            if field.annotation != tuple[float, float]:
+                continue
             lo, hi = getattr(self, name)
             if lo > hi or lo < 0:
                 raise ValueError(f"{name} must be (low, high) with 0 <= low <= high")

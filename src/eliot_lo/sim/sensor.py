@@ -14,7 +14,7 @@ Return model, per ray (all choices are :class:`~eliot_lo.sim.config.SensorConfig
 * intensity: ``albedo * (a + (1 - a) cos(incidence))`` (``a = intensity_ambient``, a
   Lambertian term with a floor, since KITTI's reflectance is already roughly range
   normalised), plus Gaussian noise, clipped to ``[0, 1]`` and rounded to 0.01 like KITTI's
-  files; ``albedo`` comes from the surface class and the object (see ``world.SURFACE_CLASSES``);
+  files; ``albedo`` comes from the surface class and the object (see ``surfaces.SURFACE_CLASSES``);
 * motion distortion (``motion_distortion=True``): column ``c`` fires at ``t_k + dt_c``
   (``dt_c`` in ``[-T/2, T/2]``, forward-facing at the timestamp) from the pose
   ``T_world_lidar(t_k + dt_c)``, interpolated at constant velocity (rotation vector and
@@ -43,7 +43,7 @@ __all__ = ["LidarSensor", "Scan", "constant_velocity"]
 class Scan:
     """One simulated scan: ``points (N, 4)`` float32 x, y, z, intensity; ``ring (N,)`` beam
     index (0 = top); ``column (N,)`` azimuth column in firing order; ``label (N,)`` surface
-    class (``world.SURFACE_CLASSES``); ``instance (N,)`` the car each point hit (0: none)."""
+    class (``surfaces.SURFACE_CLASSES``); ``instance (N,)`` the car each point hit (0: none)."""
 
     points: np.ndarray
     ring: np.ndarray

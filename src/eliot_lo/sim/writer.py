@@ -32,8 +32,9 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import make_temp_dir, replace_dir
 from eliot_lo.sim.config import SensorConfig, WorldConfig, load_sensor_config
 from eliot_lo.sim.sensor import LidarSensor, Scan, constant_velocity
+from eliot_lo.sim.surfaces import SEMANTIC_KITTI_IDS
 from eliot_lo.sim.trajectory import kitti_calib_00_02
-from eliot_lo.sim.world import SEMANTIC_KITTI_IDS, StreetWorld
+from eliot_lo.sim.world import StreetWorld
 
 __all__ = ["SequenceSimulator", "semantic_kitti_labels", "simulate_sequence"]
 
