@@ -122,6 +122,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--groups", default="heldout,hard")
+    ap.add_argument("--out", type=Path, default=None, help="also keep every run's results folder here")
     args = ap.parse_args()
 
     import torch
@@ -136,7 +137,8 @@ def main() -> None:
             ensure(args.data, seq, spec, args.frames)
         seqs = list(specs)
         table = run_benchmark(args.data, seqs, [m.strip() for m in args.methods.split(",")],
-                              weights=args.weights, progress=False)  # fmt: skip
+                              weights=args.weights, progress=False, overwrite=True,
+                              out_dir=None if args.out is None else args.out / group)  # fmt: skip
         print(f"\n## {group}: {', '.join(f'{s}={specs[s]}' for s in seqs)}")
         print(table.to_markdown())
         results[group] = {"table": table.to_dict(), "baselines": baselines(args.data, seqs, args.train_root)}

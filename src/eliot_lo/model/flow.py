@@ -266,9 +266,18 @@ def point_to_plane_step(
     A = torch.einsum("bm,bmi,bmj->bij", wn, J, J)
     g = torch.einsum("bm,bmi,bm->bi", wn, J, e)
     if point_weight > 0:
-        Jp = torch.cat([-_skew(y), torch.eye(3, dtype=y.dtype, device=y.device).expand(*y.shape[:2], 3, 3)], dim=-1)
-        A = A + point_weight * torch.einsum("bm,bmki,bmkj->bij", wn, Jp, Jp)
-        g = g + point_weight * torch.einsum("bm,bmki,bmk->bi", wn, Jp, r)
+        # point-to-point term, d r / d(omega, v) = [-[y]x, I]: its normal equations in closed
+        # form from weighted moments (sum_m of the 3x6 Jacobians' products, without them)
+        eye = torch.eye(3, dtype=y.dtype, device=y.device)
+        wy = (wn[..., None] * y).sum(1)  # B x 3
+        yy = torch.einsum("bm,bmi,bmj->bij", wn, y, y)
+        s2 = (wn * (y * y).sum(-1)).sum(1)[:, None, None]
+        Sy = _skew(wy)
+        top = torch.cat([s2 * eye - yy, Sy], dim=-1)
+        bottom = torch.cat([-Sy, wn.sum(1)[:, None, None] * eye], dim=-1)
+        A = A + point_weight * torch.cat([top, bottom], dim=-2)
+        gp = torch.cat([(wn[..., None] * torch.cross(y, r, dim=-1)).sum(1), (wn[..., None] * r).sum(1)], dim=-1)
+        g = g + point_weight * gp
     damp = 1e-9 * A.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-12)[:, None, None]
     A = A + damp * torch.eye(6, dtype=A.dtype, device=A.device)
     xi = -torch.linalg.solve(A, g[..., None])[..., 0]  # B x 6
