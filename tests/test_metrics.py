@@ -185,6 +185,39 @@ def test_pooled_mean_weights_by_segment_count(gt):
     np.testing.assert_array_equal(rep.pooled.first_frame[: a.num_segments], a.first_frame)
 
 
+def test_merged_reports_pool_like_one_evaluation(gt):
+    """The benchmark pools the pipeline's own per-sequence reports instead of evaluating
+    again: the merge equals one kitti_evaluate of all the sequences."""
+    long_gt, short_gt = gt["00"][:900], gt["04"]
+    long_est, short_est = long_gt.copy(), short_gt.copy()
+    long_est[:, :3, 3] *= 1.01
+    short_est[:, :3, 3] *= 1.10
+    whole = m.kitti_evaluate({"04": (short_gt, short_est), "00": (long_gt, long_est)}, align="se3")
+    parts = [m.kitti_evaluate({"04": (short_gt, short_est)}, align="se3"),
+             m.kitti_evaluate({"00": (long_gt, long_est)}, align="se3")]
+    merged = m.merge_reports(parts)
+    assert merged.to_dict() == whole.to_dict() and list(merged.sequences) == ["00", "04"]
+    with pytest.raises(EliotError, match="two reports"):
+        m.merge_reports([parts[0], parts[0]])
+    with pytest.raises(EliotError, match="settings"):
+        m.merge_reports([parts[0], m.kitti_evaluate({"00": (long_gt, long_est)})])
+
+
+def test_lidar_trajectories_are_scored_in_the_devkit_frame(gt):
+    from eliot_lo.io.kitti import camera_to_lidar, devkit_frame, kitti_evaluate_lidar
+
+    P = gt["07"][:400]
+    est = P.copy()
+    est[:, :3, 3] *= 1.02
+    Tr = g.make_se3(g.rot_x(-np.pi / 2) @ g.rot_z(-np.pi / 2), [0.1, -0.05, -0.3])  # a LiDAR-to-camera Tr
+    lidar_gt, lidar_est = camera_to_lidar(P, Tr), camera_to_lidar(est, Tr)
+    np.testing.assert_allclose(devkit_frame(lidar_gt, Tr), P, atol=1e-9)
+    np.testing.assert_array_equal(devkit_frame(lidar_gt, None), lidar_gt)
+    got = kitti_evaluate_lidar({"07": (lidar_gt, lidar_est, Tr)}).sequences["07"]
+    want = m.kitti_evaluate({"07": (P, est)}).sequences["07"]
+    assert got.t_rel == pytest.approx(want.t_rel, rel=1e-6) and got.r_rel == pytest.approx(want.r_rel, abs=1e-9)
+
+
 def test_short_sequence_has_no_segments():
     n = 51  # 50 m
     P = g.make_se3(t=np.column_stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)]))

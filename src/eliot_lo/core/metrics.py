@@ -99,6 +99,7 @@ __all__ = [
     "last_frame_from_segment_length",
     "kitti_sequence_errors",
     "kitti_evaluate",
+    "merge_reports",
     "pool_errors",
     "umeyama_alignment",
     "align_trajectory",
@@ -653,3 +654,23 @@ def kitti_evaluate(
         "rpe_delta": rpe_delta,
     }
     return KittiReport(reports, pooled, align if align not in (None, "none") else None, settings)
+
+
+def merge_reports(reports: Sequence[KittiReport]) -> KittiReport:
+    """One report of the sequences of several (each sequence in one of them, all with the
+    same settings), pooled as :func:`kitti_evaluate` of all the sequences at once would: the
+    same per-sequence results and the same ``pooled`` mean, without evaluating again."""
+    if not reports:
+        raise EliotError("no reports to merge")
+    first = reports[0]
+    merged: dict[str, SequenceReport] = {}
+    for r in reports:
+        if r.settings != first.settings or r.align != first.align:
+            raise EliotError("reports with different metric settings cannot be pooled")
+        for sid, seq in r.sequences.items():
+            if sid in merged:
+                raise EliotError(f"sequence {sid} is in two reports")
+            merged[sid] = seq
+    merged = {sid: merged[sid] for sid in sorted(merged, key=_seq_key)}
+    pooled = pool_errors([r.errors for r in merged.values()]) if merged else first.pooled
+    return KittiReport(merged, pooled, first.align, dict(first.settings))

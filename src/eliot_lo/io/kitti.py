@@ -13,6 +13,9 @@ Frames. Poses files are in the left (grey) camera frame: ``P_k = T_cam0world_cam
 ``Tr = T_cam0_velo``. The LiDAR-frame trajectory is ``T_world_lidar = inv(Tr) P Tr``
 (the world is the first LiDAR frame when ``P_0`` is the identity), and back
 ``P = Tr T_world_lidar inv(Tr)``; see :func:`camera_to_lidar` / :func:`lidar_to_camera`.
+LiDAR-frame trajectories are scored in the frame the devkit reads (:func:`devkit_frame`,
+:func:`kitti_evaluate_lidar`: the camera frame when ``Tr`` is known): the pipeline, the
+benchmark and training's validation all score through :func:`kitti_evaluate_lidar`.
 
 Parsing is strict: a wrong column count, a token that is not a number, or NaN/Inf raise
 :class:`~eliot_lo.errors.EliotError` naming the file and the 1-based line. Every writer is
@@ -23,7 +26,7 @@ reader never sees a half-written file.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -39,6 +42,8 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "camera_to_lidar",
+    "devkit_frame",
+    "kitti_evaluate_lidar",
     "lidar_to_camera",
     "list_sequences",
     "read_calib",
@@ -354,6 +359,29 @@ def lidar_to_camera(poses_lidar: np.ndarray, Tr: KittiCalib | np.ndarray) -> np.
     """LiDAR-frame ``T_world_lidar`` -> KITTI camera-frame ``P = Tr @ T_world_lidar @ inv(Tr)``."""
     M = _as_tr(Tr)
     return M @ np.asarray(poses_lidar, dtype=np.float64) @ np.linalg.inv(M)
+
+
+def devkit_frame(poses_lidar: np.ndarray, Tr: KittiCalib | np.ndarray | None) -> np.ndarray:
+    """LiDAR-frame poses in the frame the KITTI devkit reads them: the camera frame
+    (:func:`lidar_to_camera`) when the calibration ``Tr`` is known, else as given."""
+    if Tr is None:
+        return np.asarray(poses_lidar, dtype=np.float64)
+    return lidar_to_camera(poses_lidar, Tr)
+
+
+def kitti_evaluate_lidar(
+    sequences: Mapping[str, tuple[np.ndarray, np.ndarray, KittiCalib | np.ndarray | None]], **options
+):
+    """The devkit metric of LiDAR-frame trajectories ``{id: (gt, est, Tr or None)}``, each
+    scored in the devkit's frame (:func:`devkit_frame`) -> ``KittiReport``.
+
+    ``options``: those of :func:`eliot_lo.core.metrics.kitti_evaluate` (``align``,
+    ``lengths``, ``step_size``, ...).
+    """
+    from eliot_lo.core.metrics import kitti_evaluate
+
+    pairs = {sid: (devkit_frame(gt, Tr), devkit_frame(est, Tr)) for sid, (gt, est, Tr) in sequences.items()}
+    return kitti_evaluate(pairs, **options)
 
 
 # --------------------------------------------------------------------------- sequences

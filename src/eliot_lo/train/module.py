@@ -10,9 +10,9 @@ validation sequences.
 Validation (every ``val.every_n_steps`` optimizer steps) predicts ``T_k_kp1`` for every
 consecutive pair of the validation sequences (each DDP rank a shard, gathered on all
 ranks), chains them from the first ground-truth pose (``T_world_kp1 = T_world_k @
-T_k_kp1``), and scores the trajectories with :func:`eliot_lo.core.metrics.kitti_evaluate`
-in the camera frame when the sequence has ``calib.txt`` (as the devkit reads poses files),
-else in the LiDAR frame. Logged: ``val/t_rel`` (%), ``val/r_rel`` (deg/100 m), pooled over
+T_k_kp1``), and scores the trajectories with :func:`eliot_lo.io.kitti.kitti_evaluate_lidar`
+(the devkit metric in the camera frame when the sequence has ``calib.txt``, as the devkit
+reads poses files, else in the LiDAR frame). Logged: ``val/t_rel`` (%), ``val/r_rel`` (deg/100 m), pooled over
 sequences like the devkit's stats, per sequence ``val/<id>/t_rel`` / ``r_rel``, and the
 validation losses ``val/loss``, ``val/l_d``, ``val/l_r`` (over the readable pairs).
 
@@ -35,8 +35,9 @@ import numpy as np
 import torch
 
 from eliot_lo.core.geometry import accumulate, dual_quat_to_matrix
-from eliot_lo.core.metrics import KittiReport, kitti_evaluate, trajectory_distances
+from eliot_lo.core.metrics import KittiReport, trajectory_distances
 from eliot_lo.errors import EliotError
+from eliot_lo.io.kitti import kitti_evaluate_lidar
 from eliot_lo.train.config import ExperimentConfig, OptimConfig
 from eliot_lo.train.data import PairDataset, ResumableDataLoader, SequenceInfo
 
@@ -82,16 +83,11 @@ def lr_factor(step: int, optim: OptimConfig, max_steps: int) -> float:
     return optim.min_lr_ratio + (1.0 - optim.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def _sequence_poses(seq: SequenceInfo, num_pairs: int, T_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ground truth and chained estimate (the first ``num_pairs + 1`` poses) in the frame the
-    devkit reads: camera frame when ``Tr`` is known."""
-    from eliot_lo.io.kitti import lidar_to_camera
-
+def _sequence_poses(seq: SequenceInfo, num_pairs: int, T_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
+    """Ground truth and chained estimate (the first ``num_pairs + 1`` poses, LiDAR frame) and
+    the sequence's ``Tr`` (or None), as :func:`eliot_lo.io.kitti.kitti_evaluate_lidar` scores them."""
     gt = seq.T_world_lidar[: num_pairs + 1]
-    est = accumulate(T_rel, T_world_first=gt[0])
-    if seq.Tr is not None:
-        gt, est = lidar_to_camera(gt, seq.Tr), lidar_to_camera(est, seq.Tr)
-    return gt, est
+    return gt, accumulate(T_rel, T_world_first=gt[0]), seq.Tr
 
 
 def _sequence_order(dataset: PairDataset, si: int) -> np.ndarray:
@@ -148,7 +144,7 @@ def evaluate_relative_motions(
                 np.array_equal(pairs[order, 1], np.arange(len(order))):
             raise EliotError(f"sequence {seq.sequence_id}: validation pairs must be consecutive scans from 0")
         out[seq.sequence_id] = _sequence_poses(seq, len(order), T_rel[order])
-    return kitti_evaluate(out, step_size=step_size, lengths=lengths)
+    return kitti_evaluate_lidar(out, step_size=step_size, lengths=lengths)
 
 
 def check_validation_lengths(dataset: PairDataset, lengths: Sequence[float]) -> None:
