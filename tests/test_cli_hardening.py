@@ -328,6 +328,58 @@ def test_torch_threads_during_an_eliot_run_and_restored_after(capsys, tmp_path, 
         torch.set_num_threads(before)
 
 
+# ------------------------------------------------------------------ 7. one method table: names, flags, settings
+
+
+@pytest.fixture(scope="module")
+def tiny_eliot(tmp_path_factory) -> Path:
+    from _helpers_odometry import tiny_weights
+
+    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")
+
+
+def test_odometry_batch_size_of_a_config_file_is_kept_unless_the_flag_is_given(capsys, tmp_path, tiny_eliot):
+    """Bug: --batch-size (default 1) was always written over the -c file's batch_size."""
+    folder = tmp_path / "scans"
+    good_scans(folder, 3)
+    (tmp_path / "eliot.yaml").write_text("batch_size: 2\nseed: 5\n")
+    base = ["odometry", folder, "-m", "ELIOT", "-w", tiny_eliot, "--device", "cpu", "-c", tmp_path / "eliot.yaml",
+            "--no-progress", "--no-plots"]
+    for extra, want in (([], 2), (["--batch-size", "3"], 3)):
+        out = tmp_path / f"res{want}"
+        rc, _, err = run(capsys, *base, "-o", out, *extra)
+        assert rc == 0, err
+        cfg = yaml.safe_load((out / "config.yaml").read_text())
+        assert cfg["method"]["batch_size"] == want and cfg["pipeline"]["batch_size"] == want
+        assert cfg["method"]["seed"] == 5 and cfg["method"]["device"] == "cpu"
+
+
+def test_benchmark_method_names_in_any_spelling_keep_flags_and_settings(capsys, tmp_path, kitti_root, tiny_eliot):
+    """Bug: names were compared as typed, so settings of ``ELIOT:`` / ``GICP:`` in a -c file
+    never reached the methods (and --device could miss ``--methods ELIOT``)."""
+    (tmp_path / "bench.yaml").write_text("ELIOT:\n  seed: 3\nGICP:\n  max_iterations: 7\n")
+    js = tmp_path / "b.json"
+    rc, _, err = run(capsys, "benchmark", "--data", kitti_root, "-s", "07", "-m", "ELIOT,gicp", "-w", tiny_eliot,
+                     "--device", "cpu", "-c", tmp_path / "bench.yaml", "--max-frames", "3", "--json", js, "--no-progress")
+    assert rc == 0, err
+    configs = json.loads(js.read_text())["settings"]["method_configs"]
+    assert configs["eliot"]["device"] == "cpu" and configs["eliot"]["seed"] == 3
+    assert configs["gicp"]["max_iterations"] == 7
+    (tmp_path / "twice.yaml").write_text("gicp: {}\nGICP: {}\n")
+    rc, _, err = run(capsys, "benchmark", "--data", kitti_root, "-s", "07", "-m", "gicp", "-c", tmp_path / "twice.yaml")
+    assert rc == 2 and "given twice" in err and len(err.strip().splitlines()) == 1
+
+
+def test_one_method_table():
+    from eliot_lo.odometry.registry import LEARNED_METHODS, METHOD_TABLE, METHODS, make_estimator, method_name
+
+    assert METHODS == tuple(METHOD_TABLE) and LEARNED_METHODS == ("eliot", "eliot_gicp")
+    assert method_name(" Eliot-GICP ") == "eliot_gicp" and method_name("KISS-ICP") == "kiss_icp"
+    for name in ("icp_pt2pt", "icp_pt2pl", "gicp"):
+        est = make_estimator(name.upper())
+        assert est.name == name and est.cfg.registration == {"icp_pt2pt": "ICP", "icp_pt2pl": "PLANE_ICP"}.get(name, "GICP")
+
+
 # ------------------------------------------------------------------ 8. evaluate reads results folders
 
 

@@ -39,28 +39,23 @@ def benchmark(
 
     from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir, check_output_file
-    from eliot_lo.errors import EliotError
-    from eliot_lo.odometry import LEARNED_METHODS
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
-    from eliot_lo.odometry.registry import load_method_options
+    from eliot_lo.odometry.registry import METHOD_TABLE, load_method_options, method_name, options_by_method
 
     check_output_file(json_path, "--json")
     check_output_file(markdown, "--markdown")
     check_output_dir(out, "--out")
-    options = load_method_options(config) if config is not None else {}
-    for name, value in options.items():
-        if not isinstance(value, dict):
-            raise EliotError(f"settings of method {name!r} must be a mapping", path=config)
-    names = [m.strip().lower().replace("-", "_") for m in parse_list(methods)]
+    options = options_by_method(load_method_options(config), path=config) if config is not None else {}
+    names = [method_name(m) for m in parse_list(methods)]
+    learned = [m for m in names if METHOD_TABLE[m].learned]
     if device is not None:
-        for m in names:
-            if m in LEARNED_METHODS:
-                options.setdefault(m, {})["device"] = device
+        for m in learned:
+            options.setdefault(m, {})["device"] = device
     n_threads = resolve_threads(threads)
     for m in names:
         options[m] = method_thread_options(m, n_threads, options.get(m, {}), override=threads is not None)
     console = Console(stderr=True)
-    with torch_threads(n_threads, needed=any(m in LEARNED_METHODS for m in names)):
+    with torch_threads(n_threads, needed=bool(learned)):
         report = run_benchmark(
             data, sequences, methods, weights=weights, max_frames=max_frames, method_options=options,
             out_dir=out, overwrite=overwrite, progress=progress, console=console,
@@ -72,7 +67,7 @@ def benchmark(
     if json_path is not None:
         report.save_json(json_path)
     if markdown is not None:
-        from eliot_lo.io.kitti import atomic_write_text
+        from eliot_lo.io.atomic import atomic_write_text
 
         atomic_write_text(markdown, report.to_markdown())
     return 0

@@ -55,14 +55,14 @@ def demo(
     from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
-    from eliot_lo.odometry import LEARNED_METHODS
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
+    from eliot_lo.odometry.registry import LEARNED_METHODS, method_name
     from eliot_lo.sim import load_trajectory, simulate_sequence
 
     check_output_dir(out, "--out")  # the demo replaces its own data/ and results/ in it
     if ":" not in frames:
         raise EliotError(f"--frames {frames!r} must be a range A:B (e.g. 0:250), as in eliot simulate")
-    method_list = parse_list(methods)
+    method_list = parse_list([method_name(m) for m in parse_list(methods)])  # the table's names, once each
     if learned is False:
         if weights is not None:
             raise EliotError("--weights is for the learned methods, which --no-learned leaves out")

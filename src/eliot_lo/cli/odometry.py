@@ -3,7 +3,8 @@
 DATA is a KITTI odometry root (with ``--sequence``), a KITTI sequence folder or its
 ``velodyne/`` folder, a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans, or a ROS 1 ``.bag`` /
 ROS 2 bag folder with PointCloud2 scans (``--topic``). The results folder is described in
-:mod:`eliot_lo.odometry.pipeline`. ``--threads`` and ``--frames`` are described in
+:mod:`eliot_lo.odometry.results`. ``-c`` gives the method's settings; a flag overrides one
+of them only when it is given (``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads`` and ``--frames`` are described in
 :mod:`eliot_lo.cli._options`.
 """
 
@@ -35,7 +36,9 @@ def odometry(
     ] = 0.5,
     threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
     device: Annotated[str | None, typer.Option("--device", help="eliot: auto, cpu, cuda, cuda:1 ...")] = None,
-    batch_size: Annotated[int, typer.Option("--batch-size", help="eliot: scans per batch (offline batched mode).")] = 1,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", help="eliot: scans per batch (offline batched mode; default 1).")
+    ] = None,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG figures when ground truth exists.")] = True,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
 ) -> int:
@@ -45,35 +48,33 @@ def odometry(
     from eliot_lo.cli._options import frame_range, method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
-    from eliot_lo.odometry import LEARNED_METHODS, make_estimator
     from eliot_lo.odometry.pipeline import OdometryPipeline, open_dataset
-    from eliot_lo.odometry.registry import load_method_options
+    from eliot_lo.odometry.registry import (
+        LEARNED_METHODS,
+        METHOD_TABLE,
+        load_method_options,
+        make_estimator,
+        method_name,
+        with_weights,
+    )
 
     check_output_dir(out, "--out", overwrite=overwrite)
-    key = method.strip().lower().replace("-", "_")
+    key = method_name(method)
+    learned = METHOD_TABLE[key].learned
     options = load_method_options(config) if config is not None else {}
-    if key in LEARNED_METHODS:
-        if weights is not None:
-            options["weights"] = weights
-        if "weights" not in options:
-            from eliot_lo.odometry.learned import shipped_weights
-
-            default = shipped_weights()
-            if default is None:
-                raise EliotError(f"method {key} needs --weights (no default weights shipped with this install)")
-            options["weights"] = default
-        if device is not None:
-            options["device"] = device
-        if key == "eliot":
-            options["batch_size"] = batch_size
-    elif weights is not None or device is not None:
+    given = {"weights": weights, "device": device}
+    if batch_size is not None and "batch_size" in METHOD_TABLE[key].config.model_fields:
+        given["batch_size"] = batch_size
+    if not learned and (weights is not None or device is not None):
         raise EliotError(f"--weights / --device are for the learned methods ({', '.join(LEARNED_METHODS)}), not {key}")
+    options.update({k: v for k, v in given.items() if v is not None})  # a flag overrides only when given
+    options = with_weights(key, options)
     n_threads = resolve_threads(threads)
     options = method_thread_options(key, n_threads, options, override=threads is not None)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:
         selection = frame_range(frames, len(dataset)) or range(len(dataset))
-        with torch_threads(n_threads, needed=key in LEARNED_METHODS):
+        with torch_threads(n_threads, needed=learned):
             estimator = make_estimator(key, **options)
             pipe = OdometryPipeline(
                 dataset, estimator, out, start=selection.start,

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from eliot_lo.errors import EliotError
-from eliot_lo.odometry.registry import LEARNED_METHODS, METHODS, make_estimator
+from eliot_lo.odometry.registry import METHOD_TABLE, make_estimator, method_name, options_by_method, with_weights
 
 __all__ = ["BenchmarkReport", "run_benchmark", "parse_list"]
 
@@ -148,20 +148,11 @@ def run_benchmark(
     from eliot_lo.odometry.pipeline import OdometryPipeline
 
     seqs = _unique(sequence_name(s) for s in parse_list(sequences))
-    meths = _unique(m.strip().lower().replace("-", "_") for m in parse_list(methods))
+    meths = _unique(method_name(m) for m in parse_list(methods))
     if not seqs or not meths:
         raise EliotError("the benchmark needs at least one sequence and one method")
-    for m in meths:
-        if m not in METHODS:
-            raise EliotError(f"unknown odometry method {m!r}; choose from {', '.join(METHODS)}")
-    options = {str(k).lower(): dict(v) for k, v in (method_options or {}).items()}
-    for m in meths:
-        if m in LEARNED_METHODS and "weights" not in options.get(m, {}) and weights is None:
-            from eliot_lo.odometry.learned import shipped_weights
-
-            weights = shipped_weights()
-            if weights is None:
-                raise EliotError(f"method {m} needs --weights (no default weights shipped with this install)")
+    given = options_by_method(method_options or {})
+    options = {m: with_weights(m, given.get(m, {}), weights) for m in meths}  # refused now, not later
     if out_dir is not None and not overwrite:  # refuse now, not after the first methods ran
         from eliot_lo.odometry.pipeline import check_results_dir
 
@@ -177,10 +168,7 @@ def run_benchmark(
     summary: dict[str, dict[str, Any]] = {}
     configs: dict[str, Any] = {}
     for m in meths:
-        opts = dict(options.get(m, {}))
-        if m in LEARNED_METHODS:
-            opts.setdefault("weights", weights)
-        estimator = make_estimator(m, **opts)
+        estimator = make_estimator(m, **options[m])
         configs[m] = estimator.config()
         pairs, per_sequence[m] = {}, {}
         total_ms, total_frames = 0.0, 0
@@ -234,7 +222,7 @@ def run_benchmark(
     import os
 
     settings["cpu_count"] = os.cpu_count()
-    if any(m in LEARNED_METHODS for m in meths):
+    if any(METHOD_TABLE[m].learned for m in meths):
         import torch
 
         settings["torch_threads"] = torch.get_num_threads()

@@ -84,9 +84,6 @@ __all__ = [
 
 Registration = Literal["ICP", "PLANE_ICP", "GICP"]
 
-#: method name -> small_gicp registration type
-METHOD_REGISTRATION: dict[str, str] = {"icp_pt2pt": "ICP", "icp_pt2pl": "PLANE_ICP", "gicp": "GICP"}
-
 
 class ClassicConfig(BaseModel):
     """Settings of the frame-to-frame ICP / GICP baselines."""
@@ -298,20 +295,23 @@ class PairRegistration:
 class FrameToFrameICP(FrameToFrameEstimator):
     """ICP point-to-point / point-to-plane / GICP, scan ``k`` to scan ``k-1``.
 
-    ``FrameToFrameICP(ClassicConfig(registration="GICP"))``; ``name`` is the method name of
-    the registry (``icp_pt2pt``, ``icp_pt2pl``, ``gicp``).
+    ``FrameToFrameICP(ClassicConfig(registration="GICP"), name="gicp")``; ``name`` is the
+    method name of the method table (:data:`eliot_lo.odometry.registry.METHOD_TABLE`:
+    ``icp_pt2pt``, ``icp_pt2pl``, ``gicp``), which pairs each name with its registration.
     """
 
-    def __init__(self, cfg: ClassicConfig | None = None, *, name: str | None = None):
+    def __init__(self, cfg: ClassicConfig, *, name: str):
         super().__init__()
-        self.cfg = cfg or ClassicConfig()
-        inv = {v: k for k, v in METHOD_REGISTRATION.items()}
-        self.name = name or inv[self.cfg.registration]
+        self.cfg = cfg
+        self.name = name
         self._reg = PairRegistration(self.cfg)
 
     @property
     def last_result(self) -> dict[str, Any]:
         return dict(self._reg.last_result)
+
+    def gave_up(self) -> bool:
+        return bool(self._reg.last_result.get("failed"))
 
     def _first(self, points, timestamp):
         self._reg.set_target(points)
