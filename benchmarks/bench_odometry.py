@@ -121,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
                      "cpus": os.cpu_count(), "torch_threads": threads, "cuda": cuda, "wall_s": wall}
     if args.json:
         from eliot_lo.io.kitti import atomic_write_text
-        from eliot_lo.odometry.pipeline import _jsonable
+        from eliot_lo.odometry.results import jsonable as _jsonable
 
         atomic_write_text(args.json, json.dumps(_jsonable(data), indent=2) + "\n")
     if args.markdown:

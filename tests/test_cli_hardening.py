@@ -90,12 +90,12 @@ def _run_killed(tmp_path: Path, patch: str, args: list[str]) -> subprocess.Compl
 
 
 _WRITE_PHASE = """
-import eliot_lo.odometry.pipeline as pl
-_orig = pl.OdometryPipeline._write_into
-def _write_into(self, out, result):
-    _orig(self, out, result)  # the temporary folder is full of result files
+import eliot_lo.odometry.results as rs
+_orig = rs._write_into
+def _write_into(out, result, **kw):
+    _orig(out, result, **kw)  # the temporary folder is full of result files
     kill_me()
-pl.OdometryPipeline._write_into = _write_into
+rs._write_into = _write_into
 """
 
 

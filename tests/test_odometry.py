@@ -129,9 +129,48 @@ def test_eliot_batched_mode_equals_sequential(drive, weights):
     for f in frames:
         ref.append(seq.skip_frame() if f is None else seq.register_frame(f))
     bat = make_estimator("eliot", weights=weights)
-    got = bat.register_batch(frames[:2]) + bat.register_batch(frames[2:])
+    got = [o.pose for o in bat.register_many(frames[:2]) + bat.register_many(frames[2:])]
     np.testing.assert_allclose(np.stack(got), np.stack(ref), atol=1e-6)
     assert bat.skipped == [False, False, True, False, False]
+
+
+class _InMemory:
+    """Scans in a list, as a dataset (the pipeline's duck-typed contract)."""
+
+    def __init__(self, scans):
+        self.scans = scans
+
+    def __len__(self):
+        return len(self.scans)
+
+    def __getitem__(self, k):
+        return self.scans[k]
+
+
+def test_a_scan_the_range_crop_empties_is_skipped_however_the_run_is_batched(drive, tmp_path):
+    """One skip policy for single and batched runs (bug: batch_size=1 skipped such a frame,
+    batch_size=4 aborted the whole run)."""
+    from rich.console import Console
+
+    from eliot_lo.odometry.pipeline import OdometryPipeline
+
+    cropped = tiny_weights(tmp_path / "crop.safetensors", input={"max_range": 100.0})
+    _, scans = drive
+    far = scans[2].copy()
+    far[:, 0] += 500.0  # a plausible scan, but every point beyond the model's 100 m crop
+    frames = _InMemory([scans[0], scans[1], far, scans[3], scans[4]])
+    poses = {}
+    for batch_size in (1, 4):
+        est = make_estimator("eliot", weights=cropped)
+        res = OdometryPipeline(frames, est, None, batch_size=batch_size, progress=False,
+                               console=Console(quiet=True)).run()
+        assert res.skipped.tolist() == [False, False, True, False, False], batch_size
+        assert "none within the range crop" in res.messages[2]
+        poses[batch_size] = res.poses
+    np.testing.assert_allclose(poses[4], poses[1], atol=1e-6)
+    outcomes = make_estimator("eliot", weights=cropped).register_many(frames.scans)
+    assert [o.status for o in outcomes] == ["ok", "ok", "skipped", "ok", "ok"]
+    assert "range crop" in outcomes[2].error.reason
 
 
 def test_hybrid_refines_the_network_guess_with_gicp(drive, weights):

@@ -19,20 +19,34 @@ registration itself (:meth:`Estimator._register`):
   frame-to-frame ICP odometry);
 * :meth:`Estimator.skip_frame`: a frame that could not be read is replaced by the
   constant-velocity prediction, and the method keeps registering the next frame against its
-  last *registered* frame (the guess then spans the gap).
+  last *registered* frame (the guess then spans the gap);
+* :meth:`Estimator.register_many`: the one loop over consecutive frames, with the one skip
+  and error policy (what the pipeline runs, one frame or a batch at a time): a frame that
+  was not read (``None``), that is not a plausible scan or that the method rejects
+  (:class:`~eliot_lo.errors.EliotError` while preparing or registering it) is skipped as
+  above, and each frame's :class:`FrameOutcome` says what happened.
+
+A method registers a frame in three steps, each a hook: :meth:`Estimator._prepare` (per
+scan, e.g. ELiOT's crop and point budget; an error skips that frame),
+:meth:`Estimator._batch` (work shared by the frames of one call, e.g. ELiOT encoding them in
+one batch; default: none) and :meth:`Estimator._register` (the pose, in frame order).
+:meth:`Estimator.register_frame` runs the same steps for one frame and raises instead of
+skipping.
 """
 
 from __future__ import annotations
 
 import abc
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 
 from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
 
-__all__ = ["MAX_COORDINATE", "Estimator", "FrameToFrameEstimator", "as_scan"]
+__all__ = ["MAX_COORDINATE", "Estimator", "FrameOutcome", "FrameToFrameEstimator", "as_scan"]
 
 #: m; a LiDAR point farther than this along any axis is not a measurement. No LiDAR ranges
 #: 10 km (automotive sensors: 100-300 m, long-range ones ~1 km); such values come from a
@@ -75,20 +89,37 @@ def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> n
     return pts
 
 
+@dataclass(frozen=True)
+class FrameOutcome:
+    """What :meth:`Estimator.register_many` did with one frame."""
+
+    pose: np.ndarray  # (4, 4) T_world_lidar
+    #: ``ok``; ``failed``: registered, but the method gave up and kept its guess
+    #: (:meth:`Estimator.gave_up`); ``skipped``: carried forward (:meth:`Estimator.skip_frame`)
+    status: Literal["ok", "failed", "skipped"]
+    #: why a frame given as a scan was skipped (``None`` for a frame given as ``None``)
+    error: EliotError | None = None
+
+
 class Estimator(abc.ABC):
     """Base class of the odometry estimators (the project's one contract).
 
-    Public API: :meth:`register_frame`, :meth:`skip_frame`, :attr:`poses`, :attr:`last_pose`,
-    :attr:`timestamps`, :meth:`reset`, :attr:`name`, :meth:`config`.
+    Public API: :meth:`register_frame`, :meth:`register_many`, :meth:`skip_frame`,
+    :attr:`poses`, :attr:`last_pose`, :attr:`timestamps`, :meth:`reset`, :attr:`name`,
+    :meth:`config`, :attr:`batch_size`.
 
     Subclasses implement :meth:`_register` (and :meth:`_reset` for their own state) and may
-    override :meth:`_on_skip`.
+    override :meth:`_prepare`, :meth:`_batch` (then set :attr:`batched`), :meth:`_on_skip`
+    and :meth:`gave_up`.
     """
 
     #: method name as used by :func:`~eliot_lo.odometry.make_estimator`
     name: str = "estimator"
-    #: fewest valid points a scan must have (checked before :meth:`_register`)
+    #: fewest valid points a scan must have (checked before :meth:`_prepare`)
     min_points: int = 10
+    #: whether :meth:`_batch` shares work across frames, so that :meth:`register_many` of
+    #: several frames is faster than one call per frame (ELiOT's offline batched mode)
+    batched: bool = False
 
     def __init__(self) -> None:
         self._poses: list[np.ndarray] = []
@@ -98,14 +129,51 @@ class Estimator(abc.ABC):
     # ------------------------------------------------------------------ public API
 
     def register_frame(self, points: np.ndarray, timestamp: float | None = None) -> np.ndarray:
-        """Register the next scan; returns its pose ``T_world_lidar`` ``(4, 4)`` float64."""
-        scan = as_scan(points, min_points=self.min_points)
-        T_world_pred = self.predict()
-        T_world_lidar = np.asarray(self._register(scan, timestamp, T_world_pred), dtype=np.float64)
-        if T_world_lidar.shape != (4, 4) or not np.all(np.isfinite(T_world_lidar)):
-            raise EliotError(f"{self.name}: registration returned an invalid pose")
-        self._append(T_world_lidar, timestamp, skipped=False)
-        return T_world_lidar.copy()
+        """Register the next scan; returns its pose ``T_world_lidar`` ``(4, 4)`` float64.
+
+        Raises :class:`EliotError` for a scan that is not plausible or that the method
+        rejects (nothing is recorded then); :meth:`register_many` skips such frames instead.
+        """
+        item = self._batch([self._prepare(as_scan(points, min_points=self.min_points))])[0]
+        return self._commit(item, timestamp)
+
+    def register_many(
+        self, frames: Sequence[np.ndarray | None], timestamps: Sequence[float | None] | None = None
+    ) -> list[FrameOutcome]:
+        """Register consecutive frames (``None``: a frame that could not be read).
+
+        The skip and error policy of every run: a frame that is ``None``, that is not a
+        plausible scan (:func:`as_scan`) or that the method rejects (an :class:`EliotError`
+        from :meth:`_prepare` or :meth:`_register`) is skipped (:meth:`skip_frame`: its pose
+        carried forward by constant velocity, the method's reference kept) and the run goes
+        on. The poses equal those of one :meth:`register_frame` / :meth:`skip_frame` call
+        per frame, however the frames are split into calls. An error of :meth:`_batch`
+        (work shared by all the frames) propagates.
+        """
+        timestamps = [None] * len(frames) if timestamps is None else list(timestamps)
+        if len(timestamps) != len(frames):
+            raise EliotError(f"{len(timestamps)} timestamps for {len(frames)} frames")
+        errors: dict[int, EliotError] = {}
+        ready: dict[int, Any] = {}
+        for i, frame in enumerate(frames):
+            if frame is None:
+                continue
+            try:
+                ready[i] = self._prepare(as_scan(frame, min_points=self.min_points))
+            except EliotError as exc:
+                errors[i] = exc
+        items = dict(zip(ready, self._batch(list(ready.values())))) if ready else {}
+        out = []
+        for i, timestamp in enumerate(timestamps):
+            if i in items:
+                try:
+                    pose = self._commit(items[i], timestamp)
+                    out.append(FrameOutcome(pose, "failed" if self.gave_up() else "ok"))
+                    continue
+                except EliotError as exc:
+                    errors[i] = exc
+            out.append(FrameOutcome(self.skip_frame(timestamp), "skipped", errors.get(i)))
+        return out
 
     def skip_frame(self, timestamp: float | None = None) -> np.ndarray:
         """Account for a frame that could not be read: its pose is the constant-velocity
@@ -126,6 +194,17 @@ class Estimator(abc.ABC):
             return self._poses[-1].copy()
         T_km2_km1 = inverse(self._poses[-2]) @ self._poses[-1]
         return self._poses[-1] @ T_km2_km1
+
+    def gave_up(self) -> bool:
+        """Whether the method gave up on the frame it registered last and kept the
+        constant-velocity guess (small_gicp: too few inliers, a divergence); default never."""
+        return False
+
+    @property
+    def batch_size(self) -> int:
+        """Frames per :meth:`register_many` call the method is set up for (its own setting,
+        e.g. ELiOT's ``batch_size``; 1 for a method that does not batch)."""
+        return 1
 
     @property
     def poses(self) -> list[np.ndarray]:
@@ -167,12 +246,32 @@ class Estimator(abc.ABC):
 
     @abc.abstractmethod
     def _register(
-        self, points: np.ndarray, timestamp: float | None, T_world_pred: np.ndarray
+        self, points: Any, timestamp: float | None, T_world_pred: np.ndarray
     ) -> np.ndarray:
-        """Estimate ``T_world_lidar`` of ``points`` (validated ``(M, 4)`` float32).
+        """Estimate ``T_world_lidar`` of ``points`` (what :meth:`_batch` made of the scan;
+        by default the validated ``(M, 4)`` float32 scan itself).
 
         ``T_world_pred`` is the constant-velocity prediction (identity for the first frame).
         """
+
+    def _prepare(self, scan: np.ndarray) -> Any:
+        """Per-scan work before registration (called in frame order; an :class:`EliotError`
+        skips the frame in :meth:`register_many`); default: the validated scan itself."""
+        return scan
+
+    def _batch(self, prepared: list[Any]) -> list[Any]:
+        """Work shared by the prepared frames of one call, in frame order -> one item per
+        frame for :meth:`_register`; default: none (the items as given)."""
+        return prepared
+
+    def _commit(self, item: Any, timestamp: float | None) -> np.ndarray:
+        """Register one prepared frame against the constant-velocity prediction and record it."""
+        T_world_pred = self.predict()
+        T_world_lidar = np.asarray(self._register(item, timestamp, T_world_pred), dtype=np.float64)
+        if T_world_lidar.shape != (4, 4) or not np.all(np.isfinite(T_world_lidar)):
+            raise EliotError(f"{self.name}: registration returned an invalid pose")
+        self._append(T_world_lidar, timestamp, skipped=False)
+        return T_world_lidar.copy()
 
     def _reset(self) -> None:
         """Drop the method's own state (reference scan, caches, maps)."""

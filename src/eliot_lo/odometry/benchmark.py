@@ -2,9 +2,10 @@
 
 :func:`run_benchmark` runs each method over each sequence of a KITTI-layout root with the
 :class:`~eliot_lo.odometry.pipeline.OdometryPipeline` (so what runs is exactly what
-``eliot odometry`` runs), evaluates with the devkit metric of
-:mod:`eliot_lo.core.metrics` in the devkit's (camera) frame, and measures the speed of each
-method in that run.
+``eliot odometry`` runs), takes each run's devkit metric (computed by the pipeline in the
+devkit's camera frame, :func:`eliot_lo.io.kitti.kitti_evaluate_lidar`), pools the sequences'
+segments like the devkit (:func:`eliot_lo.core.metrics.merge_reports`), and measures the
+speed of each method in that run.
 
 Table II of ELiOT lists, per method, ``t_rel`` (%) and ``r_rel`` (deg/100 m) of each test
 sequence (07, 08, 09, 10) and their average. The average here is the devkit's pooled one
@@ -68,10 +69,10 @@ class BenchmarkReport:
         }
 
     def save_json(self, path: str | Path) -> Path:
-        from eliot_lo.io.kitti import atomic_write_text
-        from eliot_lo.odometry.pipeline import _jsonable
+        from eliot_lo.io.atomic import atomic_write_text
+        from eliot_lo.odometry.results import jsonable
 
-        return atomic_write_text(path, json.dumps(_jsonable(self.to_dict()), indent=2) + "\n")
+        return atomic_write_text(path, json.dumps(jsonable(self.to_dict()), indent=2) + "\n")
 
     def rows(self) -> tuple[list[str], list[list[str]]]:
         """Header and rows of Table II as text."""
@@ -143,9 +144,10 @@ def run_benchmark(
     before anything runs, unless ``overwrite`` (then it is replaced). Sequences and methods
     named twice (``7,07``; ``gicp,GICP``) run once.
     """
-    from eliot_lo.core.metrics import kitti_evaluate
-    from eliot_lo.io.kitti import KittiSequence, lidar_to_camera, sequence_name
+    from eliot_lo.core.metrics import merge_reports
+    from eliot_lo.io.kitti import KittiSequence, sequence_name
     from eliot_lo.odometry.pipeline import OdometryPipeline
+    from eliot_lo.odometry.results import check_results_dir, versions
 
     seqs = _unique(sequence_name(s) for s in parse_list(sequences))
     meths = _unique(method_name(m) for m in parse_list(methods))
@@ -154,8 +156,6 @@ def run_benchmark(
     given = options_by_method(method_options or {})
     options = {m: with_weights(m, given.get(m, {}), weights) for m in meths}  # refused now, not later
     if out_dir is not None and not overwrite:  # refuse now, not after the first methods ran
-        from eliot_lo.odometry.pipeline import check_results_dir
-
         for m in meths:
             for s in seqs:
                 check_results_dir(Path(out_dir) / m / s, overwrite=False)
@@ -170,7 +170,7 @@ def run_benchmark(
     for m in meths:
         estimator = make_estimator(m, **options[m])
         configs[m] = estimator.config()
-        pairs, per_sequence[m] = {}, {}
+        runs, per_sequence[m] = [], {}
         total_ms, total_frames = 0.0, 0
         for s, ds in datasets.items():
             pipe = OdometryPipeline(
@@ -179,15 +179,12 @@ def run_benchmark(
                 console=console,
             )
             res = pipe.run()
-            n = len(res.poses)
-            gt = ds.gt_poses[:n]
-            calib = ds.calib
-            pairs[s] = (lidar_to_camera(gt, calib.Tr), lidar_to_camera(res.poses, calib.Tr)) if calib is not None else (gt, res.poses)
+            runs.append(res.report)  # the run's own metric, in the devkit's frame
             ok = ~res.skipped
             total_ms += float(res.time_ms[ok].sum())
             total_frames += int(ok.sum())
-            per_sequence[m][s] = {"frames": n, "skipped": int(res.skipped.sum()), "ms_per_frame": res.ms_per_frame}
-        report = kitti_evaluate(pairs, align="se3")
+            per_sequence[m][s] = {"frames": len(res.poses), "skipped": int(res.skipped.sum()), "ms_per_frame": res.ms_per_frame}
+        report = merge_reports(runs)
         t_list, r_list = [], []
         for s in seqs:
             sr = report.sequences[s]
@@ -210,14 +207,12 @@ def run_benchmark(
             "hz": 1000.0 / ms if ms > 0 else float("nan"),
             "frames": total_frames,
         }
-    from eliot_lo.odometry.pipeline import _versions
-
     settings = {
         "data_root": str(data_root),
         "max_frames": max_frames,
         "method_configs": configs,
         "metric": "KITTI devkit (eliot_lo.core.metrics), camera frame; ATE after SE(3) alignment",
-        "versions": _versions(),
+        "versions": versions(),
     }
     import os
 

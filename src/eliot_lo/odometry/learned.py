@@ -10,10 +10,12 @@ point budget) and encoded once (``ELiOT.encode``): Q's features of pair ``k`` ar
 of pair ``k+1`` (``ELiOT.forward_features``), so a frame costs one encoder pass plus the
 transformer and head. The network runs in eval mode under ``torch.inference_mode``.
 
-Offline batched mode (:meth:`EliotEstimator.register_batch`, what the pipeline uses with
-``batch_size > 1``, meant for GPUs): ``batch_size`` scans are encoded in one batch and all
-their consecutive pairs go through the transformer in one batch; the result equals the
-sequential mode (same features, same pairs).
+Offline batched mode (:meth:`~eliot_lo.odometry.base.Estimator.register_many` of several
+frames, what the pipeline uses with ``batch_size > 1``, meant for GPUs): the scans of one
+call are encoded in one batch and all their consecutive pairs go through the transformer in
+one batch (:meth:`EliotPredictor.motions`); the result equals the sequential mode (same
+features, same pairs), and a frame is skipped in either mode by the same rules (the
+estimator base's skip and error policy: e.g. a scan that the range crop empties).
 
 Choices the paper leaves open, all settings of :class:`EliotConfig`: the device, the point
 budget (default: the model's ``input.num_points``), the seed of the point subsampling, and
@@ -37,7 +39,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from eliot_lo.core.geometry import dual_quat_to_matrix
 from eliot_lo.errors import EliotError
-from eliot_lo.odometry.base import FrameToFrameEstimator, as_scan
+from eliot_lo.odometry.base import FrameToFrameEstimator
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
 
 __all__ = [
@@ -152,15 +154,33 @@ class EliotPredictor:
             dq = self.model.forward_features(feat_p, feat_q)["dq"].float()  # B x 8
         return dual_quat_to_matrix(dq.detach().double().cpu().numpy())
 
+    def motions(self, prepared: Sequence[np.ndarray]) -> list[np.ndarray | None]:
+        """Consecutive prepared scans -> ``T_ref_current`` of each against the scan before it
+        (the reference for the first of them; ``None`` while there is no reference, for the
+        very first scan); the last scan becomes the reference. One encoder batch and one
+        pair batch however many scans."""
+        if not prepared:
+            return []
+        feats = self.encode(prepared)
+        n = len(prepared)
+        out: list[np.ndarray | None] = []
+        if self._ref is None:  # the first scan only starts the chain
+            out.append(None)
+            feat_p, feat_q = feats[0 : n - 1], feats[1:n]
+        else:  # the cached reference features continue the chain
+            feat_p = self._ref if n == 1 else type(feats).cat([self._ref, feats[0 : n - 1]])
+            feat_q = feats
+        if len(out) < n:
+            out.extend(self.motion(feat_p, feat_q))
+        self._ref = feats[n - 1 : n]
+        return out
+
     def first(self, points: np.ndarray) -> None:
-        self._ref = self.encode([self.prepare(points)])
+        self.motions([self.prepare(points)])
 
     def next(self, points: np.ndarray) -> np.ndarray:
         """``T_ref_current`` of a new scan; the scan becomes the reference."""
-        feat = self.encode([self.prepare(points)])
-        T = self.motion(self._ref, feat)[0]
-        self._ref = feat
-        return T
+        return self.motions([self.prepare(points)])[0]
 
     def config(self) -> dict[str, Any]:
         out = self.cfg.model_dump(mode="json")
@@ -175,64 +195,32 @@ class EliotEstimator(FrameToFrameEstimator):
 
     name = "eliot"
     min_points = 1
+    batched = True
 
     def __init__(self, cfg: EliotConfig):
         super().__init__()
         self.cfg = cfg
         self.net = EliotPredictor(cfg)
 
-    def _first(self, points, timestamp):
-        self.net.first(points)
+    @property
+    def batch_size(self) -> int:
+        return self.cfg.batch_size
 
-    def _pair(self, points, timestamp, T_ref_guess):
-        return self.net.next(points)
+    def _prepare(self, scan):
+        return self.net.prepare(scan)  # crop, point budget: an emptied scan is skipped
+
+    def _batch(self, prepared):
+        return self.net.motions(prepared)  # T_ref_current per frame; None for the first
+
+    def _first(self, motion, timestamp):
+        pass  # the predictor holds the reference features
+
+    def _pair(self, motion, timestamp, T_ref_guess):
+        return motion
 
     def _reset(self):
         super()._reset()
         self.net.reset()
-
-    def register_batch(
-        self, frames: Sequence[np.ndarray | None], timestamps: Sequence[float | None] | None = None
-    ) -> list[np.ndarray]:
-        """Offline batched mode: register several frames at once (``None`` = unreadable frame,
-        carried forward like :meth:`skip_frame`). Returns their poses."""
-        if timestamps is None:
-            timestamps = [None] * len(frames)
-        if len(timestamps) != len(frames):
-            raise EliotError(f"{len(timestamps)} timestamps for {len(frames)} frames")
-        valid = [i for i, f in enumerate(frames) if f is not None]
-        prepared = [self.net.prepare(as_scan(frames[i], min_points=self.min_points)) for i in valid]
-        feats = self.net.encode(prepared) if prepared else None
-        motions: dict[int, np.ndarray] = {}
-        start = 0
-        if prepared and self.net._ref is None:
-            start = 1  # the first valid frame defines the world
-        n = len(prepared)
-        if n > start:
-            feat_q = feats[start:n]
-            if start == 1:
-                feat_p = feats[0 : n - 1]
-            else:  # the cached reference features continue the previous batch
-                feat_p = self.net._ref if n == 1 else type(feats).cat([self.net._ref, feats[0 : n - 1]])
-            T = self.net.motion(feat_p, feat_q)
-            for j, k in enumerate(range(start, n)):
-                motions[valid[k]] = T[j]
-        if prepared:
-            self.net._ref = feats[n - 1 : n]
-        out = []
-        for i, (frame, ts) in enumerate(zip(frames, timestamps)):
-            if frame is None:
-                out.append(self.skip_frame(ts))
-                continue
-            pred = self.predict()
-            if i in motions:
-                T_world = self._T_world_ref @ motions[i]
-            else:  # the very first frame
-                T_world = pred
-            self._T_world_ref = T_world.copy()
-            self._append(T_world, ts, skipped=False)
-            out.append(T_world.copy())
-        return out
 
     def config(self) -> dict[str, Any]:
         return {"method": self.name, **self.net.config()}

@@ -20,58 +20,37 @@ Hopeless input is an error (:class:`~eliot_lo.errors.EliotError`, nothing writte
 than 2 frames, more than ``max_skipped`` (default 50 %) of the frames skipped (the run stops
 as soon as that share is passed), or not one pair of frames registered.
 
-The results folder (frames: ``T_world_lidar`` is the LiDAR frame of the first scan; the
-camera frame is KITTI's left grey camera, ``P = Tr T_world_lidar inv(Tr)``; the same data
-gives the same files however it is addressed: a KITTI root with ``--sequence``, the sequence
-folder or its ``velodyne/`` folder)::
-
-    poses_kitti.txt   KITTI poses text: camera frame when a calibration (calib.txt) is known,
-                      the devkit's file; else the LiDAR frame. config.yaml ``output_frames``
-                      says which
-    poses_tum.txt     TUM text (timestamp tx ty tz qx qy qz qw), always the LiDAR frame
-    poses.npy         (N, 4, 4) float64 T_world_lidar, always the LiDAR frame
-    config.yaml       method settings, dataset (with the frame range), pipeline settings,
-                      output_frames, package versions
-    frames.csv        frame (index in the dataset), timestamp, time_ms (registration only, I/O
-                      excluded), status (ok, skipped, failed), message
-    metrics.json      timing (ms/frame, Hz) and, with ground truth, the KITTI metric (t_rel,
-                      r_rel, ATE after SE(3) alignment, RPE) from eliot_lo.core.metrics, in the
-                      devkit's frame
-    trajectory.png    top view, estimate vs ground truth (with ground truth; the estimate, which
-                      starts at the identity, is drawn from the ground truth's first pose)
-    errors.png        the devkit's error curves (when the path has >= 100 m segments)
-
-The folder is written into a temporary sibling (``.NAME.tmp-*``) and renamed into place at
-the end, so a failed run leaves nothing half-written and a replaced folder keeps no stale
-file of an earlier run. An existing non-empty folder is refused unless ``overwrite``.
+The loop is the estimator base's (:meth:`Estimator.register_many`, one frame at a time, or
+``batch_size`` frames for a method with a batched mode), so a frame is skipped or kept by the
+same rules however the run is batched. Ground truth is scored in the devkit's frame
+(:func:`eliot_lo.io.kitti.kitti_evaluate_lidar`) and the results folder is written by
+:func:`eliot_lo.odometry.results.write_results` (described in :mod:`eliot_lo.odometry.results`).
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import json
-import platform
-import shutil
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
-from eliot_lo.io.atomic import make_temp_dir, replace_dir
 from eliot_lo.odometry.base import Estimator, as_scan
+from eliot_lo.odometry.results import (
+    OdometryResult,
+    check_results_dir,
+    jsonable,
+    output_frames,
+    versions,
+    write_results,
+)
 
 __all__ = [
     "DEFAULT_MAX_SKIPPED",
     "OdometryPipeline",
     "OdometryResult",
     "check_results_dir",
-    "evaluate_poses",
     "open_dataset",
     "output_frames",
 ]
@@ -80,100 +59,14 @@ __all__ = [
 DEFAULT_MAX_SKIPPED = 0.5
 
 
-@dataclass
-class OdometryResult:
-    """What :meth:`OdometryPipeline.run` returns."""
-
-    poses: np.ndarray  # (N, 4, 4) T_world_lidar
-    timestamps: np.ndarray  # (N,) s
-    time_ms: np.ndarray  # (N,) registration time per frame
-    skipped: np.ndarray  # (N,) bool
-    messages: dict[int, str] = field(default_factory=dict)  # run index -> why skipped / failed
-    failed: np.ndarray | None = None  # (N,) bool: the method gave up, its guess was kept
-    metrics: dict[str, Any] = field(default_factory=dict)
-    out_dir: Path | None = None
-
-    @property
-    def ms_per_frame(self) -> float:
-        ok = ~self.skipped
-        return float(np.mean(self.time_ms[ok])) if ok.any() else float("nan")
-
-    @property
-    def hz(self) -> float:
-        ms = self.ms_per_frame
-        return 1000.0 / ms if ms > 0 else float("nan")
-
-
-def _versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {"python": platform.python_version()}
-    for pkg in ("eliot-lo", "numpy", "torch", "small-gicp", "kiss-icp", "rosbags"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            pass
-    return out
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj
-
-
-def evaluate_poses(
-    gt_lidar: np.ndarray, est_lidar: np.ndarray, calib: Any = None, sequence_id: str = "seq"
-) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
-    """KITTI metric of a LiDAR-frame estimate, in the devkit's frame (camera when ``calib``).
-
-    Returns ``(report dict, gt, est)`` with the poses the metric saw.
-    """
-    from eliot_lo.core.metrics import kitti_evaluate
-    from eliot_lo.io.kitti import lidar_to_camera
-
-    gt, est = np.asarray(gt_lidar), np.asarray(est_lidar)
-    if calib is not None:
-        gt, est = lidar_to_camera(gt, calib.Tr), lidar_to_camera(est, calib.Tr)
-    report = kitti_evaluate({str(sequence_id): (gt, est)}, align="se3")
-    return report.to_dict(), gt, est
-
-
-def output_frames(calib: Any) -> dict[str, str]:
-    """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``)."""
-    kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if calib is not None else "lidar (T_world_lidar)"
-    return {"poses_kitti.txt": kitti, "poses_tum.txt": "lidar (T_world_lidar)", "poses.npy": "lidar (T_world_lidar)"}
-
-
-def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
-    """Raise :class:`EliotError` unless ``path`` can become a results folder: it must not
-    be a file, and an existing non-empty folder needs ``overwrite`` (it is then replaced)."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise EliotError("results folder: exists and is not a folder", path=path)
-    if path.is_dir() and not overwrite and any(path.iterdir()):
-        raise EliotError("results folder is not empty; pass overwrite=True (--overwrite) to replace it", path=path)
-    return path
-
-
 class OdometryPipeline:
     """Run ``estimator`` over ``dataset`` and write the results folder to ``out_dir``.
 
     ``start``: first frame (index in the dataset); ``max_frames``: that many frames from
     ``start`` at most. ``max_skipped``: the largest share of skipped frames (0..1) before the
-    run is given up as hopeless. ``batch_size > 1`` uses the estimator's offline
-    batched mode (``register_batch``, ELiOT) when it has one; ``None`` takes the
-    estimator's own ``batch_size`` setting. ``progress``: a rich progress bar
+    run is given up as hopeless. ``batch_size > 1`` hands the estimator that many frames at a
+    time when it has a batched mode (:attr:`Estimator.batched`, ELiOT); ``None`` takes the
+    estimator's own setting (:attr:`Estimator.batch_size`). ``progress``: a rich progress bar
     with the running rate in Hz. ``plots``: write PNG figures when ground truth exists.
     ``run_config``: extra entries for ``config.yaml`` (e.g. the command line).
     ``overwrite``: replace a non-empty ``out_dir`` (refused here, before any work, without).
@@ -218,12 +111,9 @@ class OdometryPipeline:
             raise EliotError(f"max_skipped must be a share between 0 and 1, got {max_skipped}")
         self.max_skipped = float(max_skipped)
         self.num_frames = n
-        if batch_size is None:  # the estimator's own setting (ELiOT's batch_size), else 1
-            cfg = getattr(estimator, "cfg", None)
-            batch_size = getattr(cfg, "batch_size", 1) if hasattr(estimator, "register_batch") else 1
-        self.batch_size = int(batch_size)
+        self.batch_size = int(estimator.batch_size if batch_size is None else batch_size)
         if self.batch_size < 1:
-            raise EliotError(f"batch_size must be >= 1, got {batch_size}")
+            raise EliotError(f"batch_size must be >= 1, got {self.batch_size}")
         self.progress = progress
         self.plots = plots
         self.run_config = dict(run_config or {})
@@ -258,16 +148,21 @@ class OdometryPipeline:
             raise EliotError(f"{len(t)} timestamps for {self.start + self.num_frames} frames", path=self._where())
         return t[self._frames()]
 
-    def _read(self, i: int) -> tuple[np.ndarray | None, str]:
-        """Scan ``i`` of the run (dataset frame ``start + i``), or ``None`` and why not."""
+    def _read(self, i: int, messages: dict[int, str]) -> np.ndarray | None:
+        """Scan ``i`` of the run (dataset frame ``start + i``), or ``None`` (why: in ``messages``)."""
         k = self.start + i
         try:
-            pts = as_scan(self.dataset[k], min_points=self.estimator.min_points, what=f"frame {k}")
-        except EliotError as exc:
-            return None, str(exc if exc.path is not None else EliotError(exc.reason, path=self._scan_file(k)))
-        except OSError as exc:
-            return None, str(exc)
-        return pts, ""
+            return as_scan(self.dataset[k], min_points=self.estimator.min_points, what=f"frame {k}")
+        except (EliotError, OSError) as exc:
+            self._skipped(i, exc, messages)
+            return None
+
+    def _skipped(self, i: int, exc: Exception, messages: dict[int, str]) -> None:
+        """Record and report why frame ``i`` of the run is skipped (naming its file)."""
+        if isinstance(exc, EliotError) and exc.path is None:
+            exc = EliotError(exc.reason, path=self._scan_file(self.start + i))
+        messages[i] = str(exc)
+        self._report(i, messages[i])
 
     def _check_skipped(self, messages: dict[int, str]) -> None:
         """Give up as soon as more than ``max_skipped`` of the frames are skipped."""
@@ -308,7 +203,7 @@ class OdometryPipeline:
         time_ms = np.zeros(n)
         messages: dict[int, str] = {}
         failed = np.zeros(n, dtype=bool)
-        batched = self.batch_size > 1 and hasattr(est, "register_batch")
+        step = self.batch_size if est.batched else 1
         # timestamps of datasets that learn them while reading (bags) are read at the end
         stamps_before = self._timestamps()
         progress = Progress(
@@ -319,39 +214,20 @@ class OdometryPipeline:
         total_ms = 0.0
         with progress:
             task = progress.add_task(est.name, total=n, hz="")
-            i = 0
-            while i < n:
-                stop = min(n, i + (self.batch_size if batched else 1))
-                frames, ids = [], list(range(i, stop))
-                for k in ids:
-                    pts, msg = self._read(k)
-                    if pts is None:
-                        messages[k] = msg
-                        self._report(k, msg)
-                    frames.append(pts)
+            for i in range(0, n, step):
+                ids = range(i, min(n, i + step))
+                frames = [self._read(k, messages) for k in ids]
                 t0 = time.perf_counter()
-                if batched:
-                    est.register_batch(frames, [float(stamps_before[k]) for k in ids])
-                else:
-                    k, pts = ids[0], frames[0]
-                    if pts is None:
-                        est.skip_frame(float(stamps_before[k]))
-                    else:
-                        try:
-                            est.register_frame(pts, float(stamps_before[k]))
-                            failed[k] = _gave_up(est)
-                        except EliotError as exc:
-                            msg = str(exc if exc.path is not None else EliotError(exc.reason, path=self._scan_file(self.start + k)))
-                            messages[k] = msg
-                            self._report(k, msg)
-                            est.skip_frame(float(stamps_before[k]))
+                outcomes = est.register_many(frames, [float(stamps_before[k]) for k in ids])
                 dt = (time.perf_counter() - t0) * 1000.0
-                for k in ids:
+                for k, outcome in zip(ids, outcomes):
                     time_ms[k] = dt / len(ids)
+                    failed[k] = outcome.status == "failed"
+                    if outcome.error is not None:
+                        self._skipped(k, outcome.error, messages)
                 total_ms += dt
                 self._check_skipped(messages)
-                i = stop
-                done = [k for k in range(stop) if k not in messages]
+                done = [k for k in range(ids.stop) if k not in messages]
                 hz = 1000.0 * len(done) / total_ms if total_ms > 0 and done else float("nan")
                 progress.update(task, advance=len(ids), hz=f"{hz:6.1f} Hz" if np.isfinite(hz) else "")
         poses = np.stack(est.poses)
@@ -367,11 +243,19 @@ class OdometryPipeline:
             messages.setdefault(int(k), "registration failed; the constant-velocity guess was kept")
         result = OdometryResult(
             poses=poses, timestamps=self._timestamps(), time_ms=time_ms, skipped=skipped,
-            messages=messages, failed=failed, out_dir=self.out_dir,
+            messages=messages, failed=failed, out_dir=self.out_dir, first_frame=self.start,
+            method=est.name, sequence=str(getattr(self.dataset, "sequence_id", "")),
+            calib=getattr(self.dataset, "calib", None), gt_poses=self._gt(),
         )
+        if result.gt_poses is not None:
+            from eliot_lo.io.kitti import kitti_evaluate_lidar
+
+            sid = result.sequence or "seq"
+            result.report = kitti_evaluate_lidar({sid: (result.gt_poses, poses, result.calib)}, align="se3")
         result.metrics = self._metrics(result)
         if self.out_dir is not None:
-            self._write(result)
+            result.config = self._config(result)
+            write_results(result, self.out_dir, overwrite=self.overwrite, plots=self.plots)
         return result
 
     # ------------------------------------------------------------------ outputs
@@ -384,12 +268,13 @@ class OdometryPipeline:
         return gt[self._frames()] if len(gt) >= self.start + self.num_frames else None
 
     def _metrics(self, result: OdometryResult) -> dict[str, Any]:
+        """``metrics.json``: timing, and the KITTI metric when there is ground truth."""
         metrics: dict[str, Any] = {
             "method": self.estimator.name,
             "frames": int(len(result.poses)),
             "first_frame": self.start,
             "skipped_frames": [self.start + int(k) for k in np.flatnonzero(result.skipped)],
-            "failed_frames": [self.start + int(k) for k in np.flatnonzero(_failed(result))],
+            "failed_frames": [self.start + int(k) for k in np.flatnonzero(result.failed_flags)],
             "timing": {
                 "ms_per_frame": result.ms_per_frame,
                 "hz": result.hz,
@@ -397,11 +282,9 @@ class OdometryPipeline:
                 "batch_size": self.batch_size,
             },
         }
-        gt = self._gt()
-        if gt is not None:
-            sid = str(getattr(self.dataset, "sequence_id", "seq"))
-            report, _, _ = evaluate_poses(gt, result.poses, getattr(self.dataset, "calib", None), sid)
-            seq = report["sequences"][sid]
+        if result.report is not None:
+            report = result.report.to_dict()
+            (seq,) = report["sequences"].values()
             metrics["kitti"] = report
             metrics["summary"] = {
                 "t_rel": seq.get("t_rel"),
@@ -411,92 +294,31 @@ class OdometryPipeline:
                 "ate_align": "se3",
                 "rpe_trans_rmse": (seq.get("rpe") or {}).get("trans_rmse"),
                 "rpe_rot_rmse": (seq.get("rpe") or {}).get("rot_rmse"),
-                "frame": "camera" if getattr(self.dataset, "calib", None) is not None else "lidar",
+                "frame": result.kitti_frame,
             }
-        return _jsonable(metrics)
+        return jsonable(metrics)
 
-    def _write(self, result: OdometryResult) -> None:
-        dest = check_results_dir(self.out_dir, overwrite=self.overwrite)  # again: it may have changed
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        out = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest)
-        try:
-            self._write_into(out, result)
-            replace_dir(out, dest)
-        finally:
-            shutil.rmtree(out, ignore_errors=True)
-
-    def _write_into(self, out: Path, result: OdometryResult) -> None:
-        from eliot_lo.io.kitti import atomic_write_bytes, atomic_write_text, write_poses, write_poses_camera_frame
-        from eliot_lo.io.tum import write_tum
-
-        calib = getattr(self.dataset, "calib", None)
-        if calib is not None:
-            write_poses_camera_frame(out / "poses_kitti.txt", result.poses, calib)
-        else:
-            write_poses(out / "poses_kitti.txt", result.poses)
-        write_tum(out / "poses_tum.txt", result.timestamps, result.poses)
-        buf = io.BytesIO()
-        np.save(buf, result.poses)
-        atomic_write_bytes(out / "poses.npy", buf.getvalue())
-        config = {
+    def _config(self, result: OdometryResult) -> dict[str, Any]:
+        """``config.yaml``: what ran, on what, with which settings."""
+        return {
             "method": self.estimator.config(),
             "dataset": {
                 "type": type(self.dataset).__name__,
                 "path": str(getattr(self.dataset, "path", getattr(self.dataset, "root", ""))),
-                "sequence": str(getattr(self.dataset, "sequence_id", "")),
+                "sequence": result.sequence,
                 "first_frame": self.start,
                 "frames": self.num_frames,
-                "has_ground_truth": self._gt() is not None,
+                "has_ground_truth": result.gt_poses is not None,
             },
             "pipeline": {
                 "first_frame": self.start, "max_frames": self.num_frames, "batch_size": self.batch_size,
                 "max_skipped": self.max_skipped,
             },
-            "poses_kitti_frame": "camera" if calib is not None else "lidar",
-            "output_frames": output_frames(calib),
-            "versions": _versions(),
+            "poses_kitti_frame": result.kitti_frame,
+            "output_frames": output_frames(result.calib),
+            "versions": versions(),
             **self.run_config,
         }
-        atomic_write_text(out / "config.yaml", yaml.safe_dump(_jsonable(config), sort_keys=False))
-        text = io.StringIO()
-        w = csv.writer(text, lineterminator="\n")
-        w.writerow(["frame", "timestamp", "time_ms", "status", "message"])
-        failed = _failed(result)
-        for k in range(len(result.poses)):
-            status = "skipped" if result.skipped[k] else "failed" if failed[k] else "ok"
-            w.writerow([self.start + k, f"{result.timestamps[k]:.9f}", f"{result.time_ms[k]:.3f}", status,
-                        result.messages.get(k, "")])
-        atomic_write_text(out / "frames.csv", text.getvalue())
-        atomic_write_text(out / "metrics.json", json.dumps(result.metrics, indent=2) + "\n")
-        gt = self._gt()
-        if self.plots and gt is not None:
-            self._plots(out, result, gt, calib)
-
-    def _plots(self, out: Path, result: OdometryResult, gt: np.ndarray, calib: Any) -> None:
-        from eliot_lo.core.metrics import kitti_sequence_errors
-        from eliot_lo.plots import plot_error_curves, plot_trajectory
-
-        _, gt_eval, est_eval = evaluate_poses(gt, result.poses, calib)
-        # the estimate starts at the identity; drawn from the ground truth's first pose
-        est_eval = gt_eval[0] @ inverse(est_eval[0]) @ est_eval
-        plane = "xz" if calib is not None else "xy"
-        name = self.estimator.name
-        seq = str(getattr(self.dataset, "sequence_id", ""))
-        plot_trajectory(gt_eval, {name: est_eval}, out / "trajectory.png", plane=plane,
-                        title=f"{name} {seq}".strip())
-        errs = kitti_sequence_errors(gt_eval, est_eval)
-        if errs.num_segments > 0:
-            plot_error_curves({name: errs}, out / "errors.png", title=f"{name} {seq}".strip())
-
-
-def _gave_up(est: Estimator) -> bool:
-    """Whether the method gave up on the frame it just registered (kept its guess)."""
-    info = getattr(est, "last_result", None)
-    return bool(isinstance(info, dict) and info.get("failed"))
-
-
-def _failed(result: OdometryResult) -> np.ndarray:
-    return result.failed if result.failed is not None else np.zeros(len(result.poses), dtype=bool)
 
 
 def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | None = None) -> Any:

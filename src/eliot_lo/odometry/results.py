@@ -1,0 +1,194 @@
+"""The results folder of one odometry run: :class:`OdometryResult` and :func:`write_results`.
+
+:class:`~eliot_lo.odometry.pipeline.OdometryPipeline` produces the result; this module only
+turns one into files (frames: ``T_world_lidar`` is the LiDAR frame of the first scan; the
+camera frame is KITTI's left grey camera, ``P = Tr T_world_lidar inv(Tr)``; the same data
+gives the same files however it is addressed: a KITTI root with ``--sequence``, the sequence
+folder or its ``velodyne/`` folder)::
+
+    poses_kitti.txt   KITTI poses text: camera frame when a calibration (calib.txt) is known,
+                      the devkit's file; else the LiDAR frame. config.yaml ``output_frames``
+                      says which
+    poses_tum.txt     TUM text (timestamp tx ty tz qx qy qz qw), always the LiDAR frame
+    poses.npy         (N, 4, 4) float64 T_world_lidar, always the LiDAR frame
+    config.yaml       method settings, dataset (with the frame range), pipeline settings,
+                      output_frames, package versions
+    frames.csv        frame (index in the dataset), timestamp, time_ms (registration only, I/O
+                      excluded), status (ok, skipped, failed), message
+    metrics.json      timing (ms/frame, Hz) and, with ground truth, the KITTI metric (t_rel,
+                      r_rel, ATE after SE(3) alignment, RPE) from eliot_lo.core.metrics, in the
+                      devkit's frame
+    trajectory.png    top view, estimate vs ground truth (with ground truth; the estimate, which
+                      starts at the identity, is drawn from the ground truth's first pose)
+    errors.png        the devkit's error curves (when the path has >= 100 m segments)
+
+The folder is written into a temporary sibling (``.NAME.tmp-*``) and renamed into place at
+the end, so a failed run leaves nothing half-written and a replaced folder keeps no stale
+file of an earlier run. An existing non-empty folder is refused unless ``overwrite``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import platform
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from eliot_lo.core.geometry import inverse
+from eliot_lo.errors import EliotError
+from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text, make_temp_dir, replace_dir
+
+__all__ = ["OdometryResult", "check_results_dir", "output_frames", "write_results"]
+
+
+@dataclass
+class OdometryResult:
+    """What :meth:`OdometryPipeline.run` returns: the run's poses, per-frame flags and
+    timings, its metric, and what :func:`write_results` needs to write its folder."""
+
+    poses: np.ndarray  # (N, 4, 4) T_world_lidar
+    timestamps: np.ndarray  # (N,) s
+    time_ms: np.ndarray  # (N,) registration time per frame
+    skipped: np.ndarray  # (N,) bool
+    messages: dict[int, str] = field(default_factory=dict)  # run index -> why skipped / failed
+    failed: np.ndarray | None = None  # (N,) bool: the method gave up, its guess was kept
+    metrics: dict[str, Any] = field(default_factory=dict)  # metrics.json
+    out_dir: Path | None = None
+    first_frame: int = 0  # dataset index of the run's first frame
+    method: str = ""  # the estimator's name
+    sequence: str = ""  # the dataset's sequence id ("" when it has none)
+    calib: Any = None  # the dataset's calibration (Tr = T_cam0_velo), or None
+    gt_poses: np.ndarray | None = None  # (N, 4, 4) ground truth T_world_lidar of the run's frames
+    report: Any = None  # the KITTI metric (eliot_lo.core.metrics.KittiReport) with ground truth
+    config: dict[str, Any] = field(default_factory=dict)  # config.yaml
+
+    @property
+    def ms_per_frame(self) -> float:
+        ok = ~self.skipped
+        return float(np.mean(self.time_ms[ok])) if ok.any() else float("nan")
+
+    @property
+    def hz(self) -> float:
+        ms = self.ms_per_frame
+        return 1000.0 / ms if ms > 0 else float("nan")
+
+    @property
+    def failed_flags(self) -> np.ndarray:
+        """:attr:`failed`, all ``False`` when not set."""
+        return self.failed if self.failed is not None else np.zeros(len(self.poses), dtype=bool)
+
+    @property
+    def kitti_frame(self) -> str:
+        """The frame of ``poses_kitti.txt`` and of the metric: ``camera`` with a calibration."""
+        return "camera" if self.calib is not None else "lidar"
+
+
+def versions() -> dict[str, str]:
+    """Python's and the relevant packages' versions (recorded with every result)."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for pkg in ("eliot-lo", "numpy", "torch", "small-gicp", "kiss-icp", "rosbags"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` with paths, numpy scalars / arrays and non-finite floats made JSON / YAML-safe."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def output_frames(calib: Any) -> dict[str, str]:
+    """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``)."""
+    kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if calib is not None else "lidar (T_world_lidar)"
+    return {"poses_kitti.txt": kitti, "poses_tum.txt": "lidar (T_world_lidar)", "poses.npy": "lidar (T_world_lidar)"}
+
+
+def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
+    """Raise :class:`EliotError` unless ``path`` can become a results folder: it must not
+    be a file, and an existing non-empty folder needs ``overwrite`` (it is then replaced)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise EliotError("results folder: exists and is not a folder", path=path)
+    if path.is_dir() and not overwrite and any(path.iterdir()):
+        raise EliotError("results folder is not empty; pass overwrite=True (--overwrite) to replace it", path=path)
+    return path
+
+
+def write_results(result: OdometryResult, out_dir: str | Path, *, overwrite: bool = False, plots: bool = True) -> Path:
+    """Write the results folder of ``result`` to ``out_dir`` (see the module docs; ``plots``:
+    the PNG figures, when there is ground truth) -> ``out_dir``."""
+    dest = check_results_dir(out_dir, overwrite=overwrite)  # again: it may have changed
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    out = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest)
+    try:
+        _write_into(out, result, plots=plots)
+        replace_dir(out, dest)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    return dest
+
+
+def _write_into(out: Path, result: OdometryResult, *, plots: bool) -> None:
+    from eliot_lo.io.kitti import write_poses, write_poses_camera_frame
+    from eliot_lo.io.tum import write_tum
+
+    if result.calib is not None:
+        write_poses_camera_frame(out / "poses_kitti.txt", result.poses, result.calib)
+    else:
+        write_poses(out / "poses_kitti.txt", result.poses)
+    write_tum(out / "poses_tum.txt", result.timestamps, result.poses)
+    buf = io.BytesIO()
+    np.save(buf, result.poses)
+    atomic_write_bytes(out / "poses.npy", buf.getvalue())
+    atomic_write_text(out / "config.yaml", yaml.safe_dump(jsonable(result.config), sort_keys=False))
+    text = io.StringIO()
+    w = csv.writer(text, lineterminator="\n")
+    w.writerow(["frame", "timestamp", "time_ms", "status", "message"])
+    failed = result.failed_flags
+    for k in range(len(result.poses)):
+        status = "skipped" if result.skipped[k] else "failed" if failed[k] else "ok"
+        w.writerow([result.first_frame + k, f"{result.timestamps[k]:.9f}", f"{result.time_ms[k]:.3f}", status,
+                    result.messages.get(k, "")])
+    atomic_write_text(out / "frames.csv", text.getvalue())
+    atomic_write_text(out / "metrics.json", json.dumps(result.metrics, indent=2) + "\n")
+    if plots and result.gt_poses is not None:
+        _plots(out, result)
+
+
+def _plots(out: Path, result: OdometryResult) -> None:
+    from eliot_lo.core.metrics import kitti_sequence_errors
+    from eliot_lo.io.kitti import devkit_frame
+    from eliot_lo.plots import plot_error_curves, plot_trajectory
+
+    gt_eval, est_eval = devkit_frame(result.gt_poses, result.calib), devkit_frame(result.poses, result.calib)
+    # the estimate starts at the identity; drawn from the ground truth's first pose
+    est_eval = gt_eval[0] @ inverse(est_eval[0]) @ est_eval
+    plane = "xz" if result.calib is not None else "xy"
+    name, title = result.method, f"{result.method} {result.sequence}".strip()
+    plot_trajectory(gt_eval, {name: est_eval}, out / "trajectory.png", plane=plane, title=title)
+    errs = kitti_sequence_errors(gt_eval, est_eval)
+    if errs.num_segments > 0:
+        plot_error_curves({name: errs}, out / "errors.png", title=title)
