@@ -93,7 +93,7 @@ def test_eliot_cached_features_equal_the_pair_forward(drive, weights):
     from eliot_lo.model.serialization import load_weights
 
     _, scans = drive
-    est = make_estimator("eliot", weights=weights, seed=7)
+    est = make_estimator("eliot", weights=weights, seed=7, precision="fp32")  # the model runs fp32
     poses = [est.register_frame(s) for s in scans[:3]]
     model = load_weights(weights)
     p = [prepare_scan(s, 2048, seed=7 + k) for k, s in enumerate(scans[:3])]
@@ -107,7 +107,7 @@ def test_eliot_cached_features_equal_the_pair_forward(drive, weights):
 def test_eliot_bf16_precision_stays_close_to_fp32(drive, weights):
     """precision=bf16 autocasts the pair stage: same poses to within centimetres, not garbage."""
     _, scans = drive
-    a = make_estimator("eliot", weights=weights)
+    a = make_estimator("eliot", weights=weights, precision="fp32")
     b = make_estimator("eliot", weights=weights, precision="bf16")
     pa = [a.register_frame(s) for s in scans[:4]]
     pb = [b.register_frame(s) for s in scans[:4]]
@@ -117,6 +117,7 @@ def test_eliot_bf16_precision_stays_close_to_fp32(drive, weights):
         np.testing.assert_allclose(Tb[:3, 3], Ta[:3, 3], atol=0.05)
         np.testing.assert_allclose(Tb[:3, :3], Ta[:3, :3], atol=0.02)
     assert b.config()["precision"] == "bf16"
+    assert make_estimator("eliot", weights=weights).config()["precision"] == "auto"  # the default
     with pytest.raises(EliotError):
         make_estimator("eliot", weights=weights, precision="fp8")
 

@@ -76,9 +76,10 @@ class EliotConfig(BaseModel):
     seed: int = Field(0, description="seed of the point subsampling (frame k uses seed + k)")
     num_threads: int | None = Field(None, ge=1, description="torch CPU threads; None: torch's default")
     precision: Literal["fp32", "bf16", "auto"] = Field(
-        "fp32",
-        description="pair stage precision (eliot_lo.model.pair_autocast): fp32 for accuracy; bf16 roughly "
-        "halves the transformer's time on GPUs and AMX CPUs at a few mm of translation",
+        "auto",
+        description="pair stage precision (eliot_lo.model.pair_autocast): 'auto' is bf16 where bf16 "
+        "matmuls are fast (AMX CPUs, bf16 GPUs; the shipped weights were trained with bf16 autocast, "
+        "and their held-out t_rel / r_rel moved by < 0.05 between fp32 and bf16), else fp32",
     )
 
 
