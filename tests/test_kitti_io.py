@@ -10,6 +10,7 @@ import pytest
 from eliot_lo.core import geometry as g
 from eliot_lo.errors import EliotError
 from eliot_lo.io import kitti
+from eliot_lo.io.atomic import atomic_write_text
 from eliot_lo.io.tum import read_tum, write_tum
 
 
@@ -154,7 +155,7 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path):
             raise RuntimeError("boom")
 
     with pytest.raises(RuntimeError):
-        kitti.atomic_write_text(p, Boom())  # type: ignore[arg-type]
+        atomic_write_text(p, Boom())  # type: ignore[arg-type]
     assert p.read_text() == "old\n"
     assert [q.name for q in tmp_path.iterdir()] == ["p.txt"]
 
@@ -249,3 +250,65 @@ def test_tum_round_trip(tmp_path, rng):
     p.write_text("# c\n0 1 2 3 0 0 0 1\n1 1 2 3 0 0 0 0\n")
     with pytest.raises(EliotError, match=r"traj.tum:3: zero quaternion"):
         read_tum(p)
+
+
+# --------------------------------------------------------------------------- io.text: one strict parser
+
+
+def test_parse_table_keeps_the_file_line_of_each_row():
+    from eliot_lo.io.text import parse_table
+
+    table = parse_table("# header\n1 2\n\n  \n3 4\n# c\n5 6\n", 2, comment="#")
+    np.testing.assert_array_equal(table.values, [[1, 2], [3, 4], [5, 6]])
+    np.testing.assert_array_equal(table.lines, [2, 5, 7])
+    assert len(table) == 3
+    empty = parse_table("\n# only a comment\n", (8, 3), comment="#")
+    assert empty.values.shape == (0, 8) and empty.lines.shape == (0,)
+    with pytest.raises(EliotError, match=r"^expected 2 columns, found 3$") as info:
+        parse_table("1 2\n\n1 2 3\n", (2, 3))
+    assert info.value.line == 3 and info.value.path is None
+
+
+def test_read_poses_return_lines_skips_blank_lines(tmp_path):
+    p = tmp_path / "p.txt"
+    row = "1 0 0 0 0 1 0 0 0 0 1 0\n"
+    p.write_text("\n" + row + "\n\n" + row)
+    poses, lines = kitti.read_poses(p, return_lines=True)
+    assert poses.shape == (2, 4, 4) and list(lines) == [2, 5]
+    np.testing.assert_array_equal(poses, kitti.read_poses(p))
+
+
+def test_parse_calib_is_read_calib_of_the_text(kitti_gt_root, tmp_path):
+    from eliot_lo.sim.trajectory import KITTI_CALIB_00_02, kitti_calib_00_02
+
+    text = (kitti_gt_root / "calib" / "00-02.txt").read_text()
+    parsed, read = kitti.parse_calib(text), kitti.read_calib(kitti_gt_root / "calib" / "00-02.txt")
+    for name in ("P0", "P1", "P2", "P3", "Tr"):
+        np.testing.assert_array_equal(getattr(parsed, name), getattr(read, name))
+    np.testing.assert_array_equal(kitti.parse_calib(KITTI_CALIB_00_02).Tr, kitti_calib_00_02().Tr)
+    # without a file: the line only; with path= the file and the line, as read_calib
+    with pytest.raises(EliotError, match=r"^not a number: 'x'$") as info:
+        kitti.parse_calib("\nTr: 1 2 x 4\n")
+    assert info.value.line == 2
+    with pytest.raises(EliotError, match=r"c.txt:1: expected 'KEY: numbers'"):
+        kitti.parse_calib("Tr 1 2 3\n", path=tmp_path / "c.txt")
+
+
+def test_to_4x4_is_the_one_completion():
+    from eliot_lo.io.text import to_4x4
+
+    T = np.arange(24.0).reshape(2, 3, 4)
+    out = to_4x4(T)
+    assert out.shape == (2, 4, 4)
+    np.testing.assert_array_equal(out[:, :3], T)
+    np.testing.assert_array_equal(out[:, 3], [[0, 0, 0, 1]] * 2)
+    np.testing.assert_array_equal(to_4x4(T[0]), out[0])
+    np.testing.assert_array_equal(to_4x4(out), out)
+    calib = kitti.KittiCalib(Tr=T[0])
+    np.testing.assert_array_equal(calib.Tr, out[0])
+
+
+def test_the_10hz_period_is_the_devkits():
+    from eliot_lo.core import metrics
+
+    assert kitti.KITTI_FRAME_PERIOD is metrics.KITTI_FRAME_PERIOD == 0.1

@@ -17,35 +17,36 @@ LiDAR-frame trajectories are scored in the frame the devkit reads (:func:`devkit
 :func:`kitti_evaluate_lidar`: the camera frame when ``Tr`` is known): the pipeline, the
 benchmark and training's validation all score through :func:`kitti_evaluate_lidar`.
 
-Parsing is strict: a wrong column count, a token that is not a number, or NaN/Inf raise
-:class:`~eliot_lo.errors.EliotError` naming the file and the 1-based line. Every writer is
-atomic: it writes a temporary file in the destination folder and ``os.replace`` s it, so a
-reader never sees a half-written file.
+Parsing is strict (:mod:`eliot_lo.io.text`): a wrong column count, a token that is not a
+number, or NaN/Inf raise :class:`~eliot_lo.errors.EliotError` naming the file and the 1-based
+line. Every writer is atomic (:mod:`eliot_lo.io.atomic`): it writes a temporary file in the
+destination folder and ``os.replace`` s it, so a reader never sees a half-written file.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
+from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text
+from eliot_lo.io.text import check_poses, format_rows, parse_key_values, read_table, read_text, require_file, to_4x4
 
 __all__ = [
+    "KITTI_FRAME_PERIOD",
     "KittiCalib",
     "KittiSequence",
-    "atomic_write_bytes",
-    "atomic_write_text",
     "camera_to_lidar",
     "devkit_frame",
     "kitti_evaluate_lidar",
     "lidar_to_camera",
     "list_sequences",
+    "parse_calib",
     "read_calib",
     "read_poses",
     "read_times",
@@ -59,70 +60,7 @@ __all__ = [
 ]
 
 POINT_BYTES = 16  # 4 x float32
-KITTI_FRAME_PERIOD = 0.1  # s, the HDL-64E at 10 Hz
-
-
-# --------------------------------------------------------------------------- strict text parsing
-
-
-def _require_file(path: Path, what: str) -> None:
-    if not path.is_file():
-        raise EliotError(f"{what} not found", path=path)
-
-
-def _read_table(
-    path: str | Path, ncols: int | Sequence[int], what: str, *, comment: str | None = None
-) -> np.ndarray:
-    """Parse a whitespace-separated numeric file strictly; blank lines are skipped.
-
-    Lines starting with ``comment`` (when given) are skipped too.
-
-    Returns ``(rows, ncols)`` float64. Raises :class:`EliotError` (file and line) on a wrong
-    column count, a non-numeric token, or a non-finite value.
-    """
-    path = Path(path)
-    _require_file(path, what)
-    allowed = (ncols,) if isinstance(ncols, int) else tuple(ncols)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise EliotError(f"{what} is not a text file ({exc.reason})", path=path) from None
-    rows: list[list[float]] = []
-    width = None
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        tokens = line.split()
-        if not tokens or (comment is not None and tokens[0].startswith(comment)):
-            continue
-        if len(tokens) not in allowed or (width is not None and len(tokens) != width):
-            expect = width if width is not None else " or ".join(map(str, allowed))
-            raise EliotError(f"expected {expect} columns, found {len(tokens)}", path=path, line=lineno)
-        width = len(tokens)
-        try:
-            values = [float(tok) for tok in tokens]
-        except ValueError:
-            bad = next(tok for tok in tokens if not _is_float(tok))
-            raise EliotError(f"not a number: {bad!r}", path=path, line=lineno) from None
-        if not all(math.isfinite(v) for v in values):
-            bad = next(tok for tok, v in zip(tokens, values) if not math.isfinite(v))
-            raise EliotError(f"non-finite value: {bad!r}", path=path, line=lineno)
-        rows.append(values)
-    if not rows:
-        return np.zeros((0, allowed[0]))
-    return np.asarray(rows, dtype=np.float64)
-
-
-def _is_float(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
-
-
-def _format_rows(rows: np.ndarray, fmt: str = "%.12e") -> str:
-    rows = np.atleast_2d(rows)
-    line = " ".join([fmt] * rows.shape[1])
-    return "".join(line % tuple(r) + "\n" for r in rows)
+# KITTI_FRAME_PERIOD: 0.1 s, the HDL-64E at 10 Hz (the devkit's own, from core.metrics)
 
 
 # --------------------------------------------------------------------------- scans
@@ -136,7 +74,7 @@ def read_velodyne_bin(path: str | Path, *, mmap: bool = False) -> np.ndarray:
     naming the file when it is missing or its size is not a multiple of 16 bytes.
     """
     path = Path(path)
-    _require_file(path, "scan")
+    require_file(path, "scan")
     size = path.stat().st_size
     if size % POINT_BYTES != 0:
         raise EliotError(
@@ -188,9 +126,7 @@ class KittiCalib:
             if value.shape != (3, 4):
                 raise EliotError(f"calib {name} must be 3x4, got {value.shape}")
             object.__setattr__(self, name, value)
-        Tr = np.asarray(self.Tr, dtype=np.float64)
-        if Tr.shape == (3, 4):
-            Tr = np.vstack([Tr, [0.0, 0.0, 0.0, 1.0]])
+        Tr = to_4x4(self.Tr)
         if Tr.shape != (4, 4):
             raise EliotError(f"calib Tr must be 3x4 or 4x4, got {Tr.shape}")
         object.__setattr__(self, "Tr", Tr)
@@ -210,33 +146,19 @@ _TR_KEYS = ("Tr", "Tr_velo_to_cam", "Tr_velo_cam")
 
 
 def read_calib(path: str | Path) -> KittiCalib:
-    """Read a KITTI ``calib.txt`` (``KEY: v1 v2 ...`` lines).
+    """Read a KITTI ``calib.txt`` (``KEY: v1 v2 ...`` lines); see :func:`parse_calib`."""
+    return parse_calib(read_text(path, "calibration file"), path=Path(path))
+
+
+def parse_calib(text: str, *, path: str | Path | None = None) -> KittiCalib:
+    """Parse the text of a KITTI ``calib.txt`` (``KEY: v1 v2 ...`` lines).
 
     ``Tr`` may also be spelled ``Tr_velo_to_cam`` (the object-detection calib files). ``Tr``
     is required; a missing ``P0..P3`` defaults to ``[I | 0]``. Malformed lines raise
-    :class:`EliotError` with file and line.
+    :class:`EliotError` with the line (and ``path``, the file it came from, when given).
     """
-    path = Path(path)
-    _require_file(path, "calibration file")
-    values: dict[str, np.ndarray] = {}
-    lines: dict[str, int] = {}
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip():
-            continue
-        key, sep, rest = line.partition(":")
-        key = key.strip()
-        if not sep or not key or " " in key:
-            raise EliotError("expected 'KEY: numbers'", path=path, line=lineno)
-        tokens = rest.split()
-        try:
-            nums = np.array([float(t) for t in tokens], dtype=np.float64)
-        except ValueError:
-            bad = next(t for t in tokens if not _is_float(t))
-            raise EliotError(f"not a number: {bad!r}", path=path, line=lineno) from None
-        if not np.all(np.isfinite(nums)):
-            raise EliotError(f"non-finite value in {key}", path=path, line=lineno)
-        values[key] = nums
-        lines[key] = lineno
+    entries = parse_key_values(text, path=path)
+    values = {key: nums for key, (nums, _) in entries.items()}
 
     def matrix(key: str, shapes: tuple[tuple[int, int], ...]) -> np.ndarray:
         v = values.pop(key)
@@ -244,7 +166,7 @@ def read_calib(path: str | Path) -> KittiCalib:
             if v.size == shape[0] * shape[1]:
                 return v.reshape(shape)
         want = " or ".join(str(s[0] * s[1]) for s in shapes)
-        raise EliotError(f"{key} needs {want} numbers, found {v.size}", path=path, line=lines[key])
+        raise EliotError(f"{key} needs {want} numbers, found {v.size}", path=path, line=entries[key][1])
 
     tr_key = next((k for k in _TR_KEYS if k in values), None)
     if tr_key is None:
@@ -261,10 +183,10 @@ def write_calib(path: str | Path, calib: KittiCalib) -> Path:
     """Write ``calib.txt`` in the KITTI odometry format (P0..P3, Tr as 12 numbers), atomically."""
     out = []
     for name in ("P0", "P1", "P2", "P3"):
-        out.append(f"{name}: " + _format_rows(getattr(calib, name).reshape(1, 12)))
-    out.append("Tr: " + _format_rows(calib.Tr[:3].reshape(1, 12)))
+        out.append(f"{name}: " + format_rows(getattr(calib, name).reshape(1, 12)))
+    out.append("Tr: " + format_rows(calib.Tr[:3].reshape(1, 12)))
     for key, v in calib.extra.items():
-        out.append(f"{key}: " + _format_rows(np.asarray(v, dtype=np.float64).reshape(1, -1)))
+        out.append(f"{key}: " + format_rows(np.asarray(v, dtype=np.float64).reshape(1, -1)))
     return atomic_write_text(path, "".join(out))
 
 
@@ -273,7 +195,7 @@ def write_calib(path: str | Path, calib: KittiCalib) -> Path:
 
 def read_times(path: str | Path) -> np.ndarray:
     """Read ``times.txt``: one timestamp (seconds) a line -> ``(N,)`` float64."""
-    return _read_table(path, 1, "times file")[:, 0].copy()
+    return read_table(path, 1, "times file").values[:, 0].copy()
 
 
 def write_times(path: str | Path, times: np.ndarray) -> Path:
@@ -281,38 +203,26 @@ def write_times(path: str | Path, times: np.ndarray) -> Path:
     t = np.asarray(times, dtype=np.float64).reshape(-1)
     if not np.all(np.isfinite(t)):
         raise EliotError("timestamps must be finite", path=path)
-    return atomic_write_text(path, _format_rows(t[:, None]))
+    return atomic_write_text(path, format_rows(t[:, None]))
 
 
 # --------------------------------------------------------------------------- poses
 
 
-def read_poses(path: str | Path) -> np.ndarray:
+def read_poses(path: str | Path, *, return_lines: bool = False):
     """Read a KITTI poses file (12 numbers a line, row-major 3x4) -> ``(N, 4, 4)`` float64.
 
     The poses are returned as in the file (camera frame for KITTI ground truth). Raises
     :class:`EliotError` with file and line on a wrong column count, a non-numeric token or a
-    NaN/Inf, and on a file without any pose.
+    NaN/Inf, and on a file without any pose. ``return_lines=True``: ``(poses, lines)``, with
+    ``lines (N,)`` the 1-based file line of each pose (blank lines are skipped), for checks
+    made after reading.
     """
-    rows = _read_table(path, 12, "poses file")
-    if len(rows) == 0:
+    table = read_table(path, 12, "poses file")
+    if len(table) == 0:
         raise EliotError("no poses in file", path=path)
-    poses = np.zeros((len(rows), 4, 4))
-    poses[:, :3, :] = rows.reshape(-1, 3, 4)
-    poses[:, 3, 3] = 1.0
-    return poses
-
-
-def _check_poses(poses: np.ndarray, path: str | Path) -> np.ndarray:
-    P = np.asarray(poses, dtype=np.float64)
-    if P.ndim == 2 and P.shape in ((4, 4), (3, 4)):
-        P = P[None]
-    if P.ndim != 3 or P.shape[1:] not in ((4, 4), (3, 4)):
-        raise EliotError(f"poses must have shape (N, 4, 4) or (N, 3, 4), got {P.shape}", path=path)
-    if not np.all(np.isfinite(P)):
-        bad = int(np.argmax(~np.all(np.isfinite(P.reshape(len(P), -1)), axis=1)))
-        raise EliotError(f"pose {bad} is not finite", path=path)
-    return P
+    poses = to_4x4(table.values.reshape(-1, 3, 4))
+    return (poses, table.lines) if return_lines else poses
 
 
 def write_poses(path: str | Path, poses: np.ndarray) -> Path:
@@ -320,8 +230,8 @@ def write_poses(path: str | Path, poses: np.ndarray) -> Path:
 
     The poses are written as given (no frame change); evo reads it with ``evo_* kitti``.
     """
-    P = _check_poses(poses, path)
-    return atomic_write_text(path, _format_rows(P[:, :3, :].reshape(len(P), 12)))
+    P = check_poses(poses, path)
+    return atomic_write_text(path, format_rows(P[:, :3, :].reshape(len(P), 12)))
 
 
 def write_poses_camera_frame(
@@ -333,17 +243,13 @@ def write_poses_camera_frame(
     :class:`KittiCalib` or the 4x4 matrix). This is the file the devkit and leaderboards
     expect.
     """
-    T = _check_poses(T_world_lidar, path)
-    if T.shape[1:] == (3, 4):
-        T = np.concatenate([T, np.broadcast_to([[[0.0, 0.0, 0.0, 1.0]]], (len(T), 1, 4))], axis=1)
+    T = to_4x4(check_poses(T_world_lidar, path))
     Tr = calib.Tr if isinstance(calib, KittiCalib) else calib
     return write_poses(path, lidar_to_camera(T, Tr))
 
 
 def _as_tr(Tr: KittiCalib | np.ndarray) -> np.ndarray:
-    M = Tr.Tr if isinstance(Tr, KittiCalib) else np.asarray(Tr, dtype=np.float64)
-    if M.shape == (3, 4):
-        M = np.vstack([M, [0.0, 0.0, 0.0, 1.0]])
+    M = Tr.Tr if isinstance(Tr, KittiCalib) else to_4x4(Tr)
     if M.shape != (4, 4):
         raise EliotError(f"Tr must be 4x4, got {M.shape}")
     return M

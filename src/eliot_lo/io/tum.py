@@ -4,7 +4,7 @@ The format of the TUM RGB-D benchmark (Sturm et al., IROS 2012), read by evo's
 ``evo_* tum``. Quaternions in the file are ``(x, y, z, w)`` (scalar last, Hamilton); the
 project's geometry core uses ``(w, x, y, z)``, the conversion happens here. Lines starting
 with ``#`` are comments. Parsing is strict (file and line named on any bad value) and writing
-is atomic, like :mod:`eliot_lo.io.kitti`.
+is atomic, like :mod:`eliot_lo.io.kitti` (:mod:`eliot_lo.io.text`, :mod:`eliot_lo.io.atomic`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,8 @@ import numpy as np
 
 from eliot_lo.core.geometry import make_se3, matrix_to_quat, quat_to_matrix
 from eliot_lo.errors import EliotError
-from eliot_lo.io.kitti import _check_poses, _read_table, atomic_write_text
+from eliot_lo.io.atomic import atomic_write_text
+from eliot_lo.io.text import check_poses, read_table
 
 __all__ = ["read_tum", "write_tum"]
 
@@ -25,34 +26,22 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
     Quaternions are normalised; a zero quaternion raises :class:`EliotError` with its line.
     """
-    path = Path(path)
-    rows = _read_table(path, 8, "TUM trajectory", comment="#")
-    if len(rows) == 0:
+    table = read_table(path, 8, "TUM trajectory", comment="#")
+    if len(table) == 0:
         raise EliotError("no poses in file", path=path)
+    rows = table.values
     q_xyzw = rows[:, 4:8]
     norms = np.linalg.norm(q_xyzw, axis=1)
     if np.any(norms < 1e-12):
         bad = int(np.argmax(norms < 1e-12))
-        raise EliotError("zero quaternion", path=path, line=_data_line(path, bad))
+        raise EliotError("zero quaternion", path=path, line=int(table.lines[bad]))
     q_wxyz = q_xyzw[:, [3, 0, 1, 2]]
     return rows[:, 0].copy(), make_se3(quat_to_matrix(q_wxyz), rows[:, 1:4])
 
 
-def _data_line(path: Path, index: int) -> int:
-    """1-based file line of the ``index``-th data row (skipping blanks and comments)."""
-    seen = -1
-    for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        s = line.strip()
-        if s and not s.startswith("#"):
-            seen += 1
-            if seen == index:
-                return lineno
-    return seen + 1
-
-
 def write_tum(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> Path:
     """Write ``poses (N, 4, 4)`` with ``timestamps (N,)`` as a TUM trajectory, atomically."""
-    P = _check_poses(poses, path)
+    P = check_poses(poses, path)
     t = np.asarray(timestamps, dtype=np.float64).reshape(-1)
     if len(t) != len(P):
         raise EliotError(f"{len(t)} timestamps for {len(P)} poses", path=path)
