@@ -441,6 +441,31 @@ def test_poses_file_with_wrong_column_count(tmp_path):
     assert exc.value.path == bad and exc.value.line == 3
 
 
+def test_non_rigid_pose_names_the_file_line(tmp_path):
+    good = "1 0 0 0 0 1 0 0 0 0 1 0"
+    bad = tmp_path / "bad.txt"
+    bad.write_text(f"{good}\n\n\n2 0 0 0 0 1 0 0 0 0 1 0\n{good}\n")  # blank lines 2-3 skipped
+    with pytest.raises(EliotError, match="not a rigid transform") as exc:
+        load_trajectory(bad)
+    assert exc.value.path == bad and exc.value.line == 4
+
+
+def test_builtin_calibration_without_data_writes_nothing(tmp_path, monkeypatch):
+    import tempfile
+
+    from eliot_lo.io.kitti import parse_calib
+    from eliot_lo.sim.trajectory import kitti_calib_00_02
+
+    monkeypatch.setenv("ELIOT_KITTI_GT", str(tmp_path / "none"))
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("no temporary files for the built-in calibration")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", refuse)
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    np.testing.assert_array_equal(kitti_calib_00_02().Tr, parse_calib(KITTI_CALIB_00_02).Tr)
+
+
 def test_poses_file_trajectory_and_frame_ranges(tmp_path):
     T, _ = random_drive(10, seed=2)
     path = tmp_path / "poses" / "03.txt"

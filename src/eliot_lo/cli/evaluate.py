@@ -56,7 +56,8 @@ def evaluate(
     from eliot_lo.cli._paths import check_output_dir, check_output_file
     from eliot_lo.core.metrics import find_invalid_pose, kitti_evaluate
     from eliot_lo.errors import EliotError
-    from eliot_lo.io.kitti import atomic_write_text, read_poses
+    from eliot_lo.io.atomic import atomic_write_text
+    from eliot_lo.io.kitti import read_poses
 
     check_output_file(json_path, "--json")
     check_output_dir(plots, "--plots")
@@ -64,11 +65,11 @@ def evaluate(
     pairs_paths, skipped = _resolve_pairs(gt, est, ids)
     pairs, notes, inputs = {}, [], {}
     for sid, (gt_file, est_file) in pairs_paths.items():
-        G, P = read_poses(gt_file), read_poses(est_file.path)
-        for poses, path in ((G, gt_file), (P, est_file.path)):
+        (G, gt_lines), (P, est_lines) = (read_poses(f, return_lines=True) for f in (gt_file, est_file.path))
+        for poses, lines, path in ((G, gt_lines, gt_file), (P, est_lines, est_file.path)):
             bad = find_invalid_pose(poses)
             if bad is not None:
-                raise EliotError(f"pose {bad[1]}", path=path, line=_line_of_pose(path, bad[0]))
+                raise EliotError(f"pose {bad[1]}", path=path, line=int(lines[bad[0]]))
         first, n = est_file.first_frame, len(P)
         if first + n > len(G):
             raise EliotError(
@@ -114,22 +115,6 @@ def _parse_ids(text: str | None) -> list[str] | None:
     if not ids:
         raise EliotError(f"--sequences: no sequence id in {text!r}")
     return ids
-
-
-def _line_of_pose(path: Path, index: int) -> int:
-    """1-based line number of pose ``index`` (0-based) of a KITTI poses file.
-
-    :func:`~eliot_lo.io.kitti.read_poses` skips blank lines, so pose ``k`` is the ``k``-th
-    non-blank line, not line ``k + 1``.
-    """
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        seen = -1
-        for number, text in enumerate(fh, start=1):
-            if text.strip():
-                seen += 1
-                if seen == index:
-                    return number
-    return index + 1  # pragma: no cover - the file changed under us
 
 
 @dataclass(frozen=True)

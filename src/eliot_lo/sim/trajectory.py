@@ -71,17 +71,12 @@ def kitti_gt_root() -> Path | None:
 
 def kitti_calib_00_02():
     """The 00-02 :class:`~eliot_lo.io.kitti.KittiCalib` (file when present, else built in)."""
-    import tempfile
-
-    from eliot_lo.io.kitti import read_calib
+    from eliot_lo.io.kitti import parse_calib, read_calib
 
     root = kitti_gt_root()
     if root is not None and (root / "calib" / "00-02.txt").is_file():
         return read_calib(root / "calib" / "00-02.txt")
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "calib.txt"
-        path.write_text(KITTI_CALIB_00_02)
-        return read_calib(path)
+    return parse_calib(KITTI_CALIB_00_02)
 
 
 def parse_frames(frames, n: int | None, *, what: str = "trajectory") -> range:
@@ -137,7 +132,7 @@ def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.nd
     See the module docstring. Unknown ids, unreadable files, malformed poses files and
     out-of-bounds frame ranges raise :class:`EliotError`.
     """
-    from eliot_lo.io.kitti import camera_to_lidar, read_calib, read_poses, read_times
+    from eliot_lo.io.kitti import KITTI_FRAME_PERIOD, camera_to_lidar, read_calib, read_poses, read_times
 
     text = str(spec).strip()
     if text.lower() == "random":
@@ -159,7 +154,7 @@ def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.nd
             )
         P = read_poses(root / "poses" / f"{seq}.txt")
         times_path = root / "times" / f"{seq}.txt"
-        t = read_times(times_path) if times_path.is_file() else np.arange(len(P)) * 0.1
+        t = read_times(times_path) if times_path.is_file() else np.arange(len(P)) * KITTI_FRAME_PERIOD
         if len(t) != len(P):
             raise EliotError(f"{len(t)} timestamps for {len(P)} poses", path=times_path)
         calib = kitti_calib_00_02()
@@ -172,7 +167,7 @@ def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.nd
             )
         if not path.is_file():
             raise EliotError("trajectory must be a poses file", path=path)
-        P = read_poses(path)
+        P, lines = read_poses(path, return_lines=True)
         layout_seq = path.parent.parent / "sequences" / path.stem
         calib_path = layout_seq / "calib.txt"
         calib = read_calib(calib_path) if calib_path.is_file() else kitti_calib_00_02()
@@ -183,14 +178,14 @@ def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.nd
             if len(t) != len(P):
                 t = None
         if t is None:
-            t = np.arange(len(P), dtype=np.float64) * 0.1
+            t = np.arange(len(P), dtype=np.float64) * KITTI_FRAME_PERIOD
         T = camera_to_lidar(P, calib.Tr)
         rot = T[:, :3, :3]
         err = np.abs(np.swapaxes(rot, 1, 2) @ rot - np.eye(3)).max(axis=(1, 2))
         if np.any(err > 1e-3):
             bad = int(np.argmax(err > 1e-3))
             raise EliotError(
-                "pose is not a rigid transform (rotation not orthonormal)", path=path, line=bad + 1
+                "pose is not a rigid transform (rotation not orthonormal)", path=path, line=int(lines[bad])
             )
 
     sel = parse_frames(frames, len(T), what=f"trajectory {text}")
