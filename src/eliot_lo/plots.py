@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 
 from eliot_lo.core.metrics import KITTI_LENGTHS, KITTI_SPEEDS, SequenceErrors
-from eliot_lo.io.kitti import atomic_write_bytes
+from eliot_lo.io.atomic import atomic_write_bytes
 
 __all__ = ["plot_trajectory", "plot_error_curves", "save_figure"]
 

@@ -111,7 +111,7 @@ def demo(
     console.print("[bold]3/3[/] KITTI devkit metric (t_rel %, r_rel deg/100 m), speed on this machine")
     console.print(report.table(title=f"eliot demo: simulated 64-beam sequence {seq} along trajectory {spec}"))
     report.save_json(out / "table.json")
-    from eliot_lo.io.kitti import atomic_write_text
+    from eliot_lo.io.atomic import atomic_write_text
 
     atomic_write_text(out / "table.md", report.to_markdown())
     console.print(f"results in {out}/ (table.json, table.md, results/METHOD/{seq}/)")

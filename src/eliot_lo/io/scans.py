@@ -40,7 +40,8 @@ from typing import Literal
 import numpy as np
 
 from eliot_lo.errors import EliotError
-from eliot_lo.io.kitti import atomic_write_bytes, read_times, read_velodyne_bin
+from eliot_lo.io.atomic import atomic_write_bytes
+from eliot_lo.io.kitti import read_times, read_velodyne_bin
 
 __all__ = [
     "SCAN_SUFFIXES",

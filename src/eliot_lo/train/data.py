@@ -43,7 +43,8 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 from eliot_lo.core.geometry import matrix_to_dual_quat, relative
 from eliot_lo.errors import EliotError
-from eliot_lo.io.kitti import KittiSequence, atomic_write_bytes, read_velodyne_bin, sequence_name
+from eliot_lo.io.atomic import atomic_write_bytes
+from eliot_lo.io.kitti import KittiSequence, read_velodyne_bin, sequence_name
 from eliot_lo.model.preprocess import prepare_scan
 from eliot_lo.train.augment import PairAugmenter
 from eliot_lo.train.config import ExperimentConfig

@@ -155,7 +155,7 @@ class _RunFiles(Callback):
 
     def on_fit_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if trainer.is_global_zero:
-            from eliot_lo.io.kitti import atomic_write_text
+            from eliot_lo.io.atomic import atomic_write_text
 
             atomic_write_text(self.out_dir / "config.yaml", self.cfg.to_yaml())
 
@@ -386,7 +386,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     inference prepares scans from ``model.input``. Inference does not reproduce
     ``data.subsample`` (voxel / systematic); when it was used, a warning says so and the
     ``.json`` records it under ``training_preprocessing``."""
-    from eliot_lo.io.kitti import atomic_write_text
+    from eliot_lo.io.atomic import atomic_write_text
     from eliot_lo.model import build_model
     from eliot_lo.model.config import ModelConfig
     from eliot_lo.model.serialization import save_weights
