@@ -13,8 +13,7 @@ input:
   max_range: 30.0
   point_order: hash
 set_abstraction:
-  n_key: 256
-  fps: bucket
+  n_key: 512
   radii: [0.75, 1.5]
   nsample: [8, 16]
   mlp: [[16, 16, 32], [16, 16, 32]]

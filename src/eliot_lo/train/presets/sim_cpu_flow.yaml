@@ -46,7 +46,9 @@ trainer:
   checkpoint_every_n_steps: 250
   log_every_n_steps: 10
   progress_bar: false
-  precision: bf16-mixed      # AMX bf16 matmuls: ~2x the steps/s of 32-true here
+  # precision: auto = 32-true on CPU (the shipped weights). bf16-mixed (AMX bf16 matmuls)
+  # ran 0.36 s a step against 0.71 for 32-true in a 2-thread check here; its one long run
+  # (with small_flow_fast, so not a like-for-like test) is in that preset's header.
   threads: 2
 val:
   every_n_steps: 500
