@@ -14,6 +14,7 @@ input:
   point_order: hash
 set_abstraction:
   n_key: 512
+  fps: bucket      # the shipped weights were trained with exact FPS; bucket: same spread, ~4 ms less
   radii: [0.75, 1.5]
   nsample: [8, 16]
   mlp: [[16, 16, 32], [16, 16, 32]]

@@ -1,5 +1,5 @@
-# `small_flow_fast`: `small_flow` with 256 keypoints drawn by the bucket FPS sampler
-# (set_abstraction.fps: bucket) instead of 512 by exact FPS: ~46 ms a streamed frame with
+# `small_flow_fast`: `small_flow` with 256 keypoints instead of 512 (both drawn by the bucket
+# FPS sampler, set_abstraction.fps: bucket): ~46 ms a streamed frame with
 # bf16 on these 2 CPU cores (21.7 Hz) against ~60 ms for `small_flow`. Measured, and not
 # shipped: trained 8000 steps with `eliot train --config sim_cpu_flow model=small_flow_fast
 # trainer.precision=bf16-mixed` (82 min, 1 thread), it is less accurate on held-out simulated
