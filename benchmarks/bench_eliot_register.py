@@ -81,8 +81,7 @@ def ensure(root: Path, seq: str, spec, frames: int) -> None:
 def baselines(root: Path, seqs: list[str], train_root: Path | None) -> dict[str, dict]:
     """t_rel / r_rel of standing still and of the mean training motion on ``seqs``."""
     from eliot_lo.core.geometry import accumulate, mean_motion, relative_motions
-    from eliot_lo.core.metrics import kitti_evaluate
-    from eliot_lo.io.kitti import KittiSequence, lidar_to_camera
+    from eliot_lo.io.kitti import KittiSequence, kitti_evaluate_lidar
 
     motions = {"identity": np.eye(4)}
     if train_root is not None:
@@ -99,10 +98,8 @@ def baselines(root: Path, seqs: list[str], train_root: Path | None) -> dict[str,
             seq = KittiSequence(root, s)
             gt = seq.gt_poses
             est = accumulate(np.broadcast_to(T, (len(gt) - 1, 4, 4)), T_world_first=gt[0])
-            if seq.calib is not None:
-                gt, est = lidar_to_camera(gt, seq.calib.Tr), lidar_to_camera(est, seq.calib.Tr)
-            per[s] = (gt, est)
-        rep = kitti_evaluate(per, lengths=[100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0])
+            per[s] = (gt, est, None if seq.calib is None else seq.calib.Tr)
+        rep = kitti_evaluate_lidar(per, lengths=[100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0])
         out[name] = {s: (r.t_rel, r.r_rel) for s, r in rep.sequences.items()}
         out[name]["pooled"] = (rep.pooled.t_rel, rep.pooled.r_rel)
     return out

@@ -53,8 +53,8 @@ from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
 __all__ = ["ELiOT", "ScanFeatures", "build_model", "hash_order", "pair_autocast"]
 
-# odd 64-bit mixing constants (as signed int64) for the point-order hash
 NORMAL_K = 16  # neighbours of a keypoint's PCA normal (irfe.mode "knn")
+# odd 64-bit mixing constants (as signed int64) for the point-order hash
 _MIX = (-7046029254386353131, -4658895280553007687, 7640891576956012809, -2685821657736338717)
 
 
