@@ -139,6 +139,23 @@ def test_knn_within_equals_a_knn_query_with_that_radius(rng):
         assert torch.equal(S.knn_within(xyz, ctr, shared, k, r), S.knn_query(xyz, ctr, k, r))
 
 
+@pytest.mark.parametrize("tree", ["small_gicp", "scipy"])
+def test_knn_query_matches_brute_force(rng, monkeypatch, tree):
+    if tree == "small_gicp" and S._small_gicp is None:
+        pytest.skip("needs small_gicp (eliot-lo[baselines])")
+    if tree == "scipy":
+        monkeypatch.setattr(S, "_small_gicp", None)
+    xyz = torch.from_numpy(rng.normal(0, 3, (2, 900, 3)).astype(np.float32))
+    ctr = torch.cat([xyz[:, ::9], xyz[:, :5] + 100.0], dim=1)  # the last 5: nothing within 1 m
+    d2 = S.squared_distance(xyz[:, None], ctr[:, :, None])  # B x M x N
+    d2v, want = d2.double().topk(12, dim=-1, largest=False)
+    assert torch.equal(S.knn_query(xyz, ctr, 12), want)
+    got = S.knn_query(xyz, ctr, 12, radius=1.0)
+    near = torch.where(d2v < 1.0, want, want[..., :1])
+    near[:, -5:] = 0  # no neighbour at all within the radius: index 0, as the ball query
+    assert torch.equal(got, near)
+
+
 @pytest.mark.skipif(S._fpsample is None, reason="needs fpsample (eliot-lo[fast])")
 def test_bucket_fps_spreads_keypoints_like_exact_fps(rng):
     from scipy.spatial import cKDTree

@@ -196,6 +196,55 @@ def test_hybrid_refines_the_network_guess_with_gicp(drive, weights):
     np.testing.assert_allclose(est.last_prediction, true_rel[-1] @ off)
 
 
+@pytest.mark.parametrize("starts", [["eliot", "constant_velocity"], ["eliot"]])
+def test_hybrid_keeps_the_better_start(drive, weights, starts):
+    """A network guess 2.5 m / 25 deg off: GICP from it lands in a wrong minimum (or is
+    refused), the constant-velocity start registers, and the residual picks that one; the
+    single-start hybrid keeps the bad result."""
+    poses, scans = drive
+    est = make_estimator("eliot_gicp", weights=weights, starts=starts)
+    true_rel = relative_motions(poses)
+    off = make_se3(axis_angle_to_matrix([0.0, 0.0, np.radians(25.0)]), [2.5, 0.0, 0.0])
+    calls = iter(range(len(true_rel)))
+    real_next = est.net.next
+
+    def bad_next(points):
+        real_next(points)
+        return true_rel[next(calls)] @ off
+
+    est.net.next = bad_next
+    for s in scans:
+        est.register_frame(s)
+    errs = [_pose_err(T, G) for T, G in zip(est.poses, poses)]
+    if len(starts) == 2:
+        assert all(t < 0.03 and r < 0.1 for t, r in errs), errs
+        assert est.last_result["start"] == "constant_velocity" and est.last_result["starts"] == 2
+    else:
+        assert max(t for t, _ in errs) > 0.5, errs
+
+
+def test_residual_ranks_the_true_motion_first(drive):
+    from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
+
+    poses, scans = drive
+    reg = PairRegistration(ClassicConfig())
+    reg.set_target(scans[0])
+    source, _ = reg._prepare(reg._xyz(scans[1]))
+    T = inverse(poses[0]) @ poses[1]
+    off = make_se3(axis_angle_to_matrix([0.0, 0.0, np.radians(2.0)]), [0.3, 0.0, 0.0])
+    r_true, r_off = reg.residual(source, T), reg.residual(source, T @ off)
+    assert 0 <= r_true < 0.5 * r_off <= reg.cfg.max_correspondence_distance**2
+
+
+def test_hybrid_starts_are_validated(weights):
+    with pytest.raises(EliotError, match="starts"):
+        make_estimator("eliot_gicp", weights=weights, starts=[])
+    with pytest.raises(EliotError, match="starts"):
+        make_estimator("eliot_gicp", weights=weights, starts=["eliot", "eliot"])
+    with pytest.raises(EliotError, match="starts"):
+        make_estimator("eliot_gicp", weights=weights, starts=["imu"])
+
+
 def test_skipped_frame_is_carried_forward_and_the_gap_is_registered(drive):
     poses, scans = drive
     est = make_estimator("gicp")

@@ -47,7 +47,7 @@ import torch
 from torch import Tensor, nn
 
 from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix
-from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_distance
+from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query
 
 __all__ = [
     "FlowEmbedding",
@@ -59,6 +59,11 @@ __all__ = [
     "point_to_plane_step",
     "weighted_horn",
 ]
+
+
+#: keypoints a :class:`FlowEmbedding` processes at a time in inference: 128 x 32 candidates
+#: x 64 channels of bf16 are 512 KiB, within one core's L2 cache on this machine's CPUs
+CHUNK = 128
 
 
 class FlowEmbedding(nn.Module):
@@ -87,33 +92,61 @@ class FlowEmbedding(nn.Module):
         self.out_dim = widths[-1]
         self.score_e = nn.Linear(widths[-1], widths[-1], bias=False)
         self.score = nn.Linear(widths[-1], 1)
+        #: keypoints per chunk without autograd (0: all at once); see :meth:`forward`
+        self.chunk = CHUNK
 
     def candidates(self, p: Tensor, q_points: Tensor) -> tuple[Tensor, Tensor]:
         """Candidate indices ``[B, M, K]`` into Q's points and their mask ``[B, M, K]``."""
+        idx, mask, _ = self._candidates(p, q_points)
+        return idx, mask
+
+    def _candidates(self, p: Tensor, q_points: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`candidates` and the candidates' offsets ``q_j - p_i`` ``[B, M, K, 3]``."""
         idx = ball_query_multi(q_points, p, [self.radius], [self.k], self.backend)[0]
         idx = idx.to(p.device)
-        cand = gather_points(q_points, idx)  # B x M x K x 3
-        inside = squared_distance(cand, p[:, :, None, :]) < self.radius * self.radius
+        offset = gather_points(q_points, idx) - p[:, :, None, :]  # B x M x K x 3
+        d2 = (offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1]) + offset[..., 2] * offset[..., 2]
+        inside = d2 < self.radius * self.radius  # as squared_distance(q_j, p_i)
         first = torch.zeros_like(inside)
         first[..., 0] = True
         not_pad = (idx != idx[..., :1]) | first  # the ball query pads with its first hit
-        return idx, inside & not_pad
+        return idx, inside & not_pad, offset
 
     def forward(
         self, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor
     ) -> tuple[Tensor, Tensor, Tensor]:
         """``p``: where to look in Q's frame (P's keypoints, or where a first pose estimate
-        puts them); ``q_hat`` and the offsets are relative to it."""
-        idx, mask = self.candidates(p, q_points)
-        cand = gather_points(q_points, idx)  # B x M x K x 3
-        offset = cand - p[:, :, None, :]
-        gq = gather_points(self.proj_g(g), idx)  # B x M x K x H
+        puts them); ``q_hat`` and the offsets are relative to it.
+
+        Without autograd (inference) the keypoints are processed in chunks of
+        :attr:`chunk` rows: every keypoint's embedding depends on its own candidates only,
+        so the result is the same, and the ``[chunk, K, H]`` intermediates stay in the
+        CPU's cache instead of streaming a ``[M, K, H]`` tensor through memory per layer
+        (2-3x faster on the pair stage's largest tensors).
+        """
+        idx, mask, offset = self._candidates(p, q_points)
+        gp = self.proj_g(g)  # B x N x H: projected once per candidate point
+        fp = self.proj_f(f)  # B x M x H
+        M, c = p.shape[1], self.chunk
+        if torch.is_grad_enabled() or c <= 0 or M <= c:
+            return self._embed(p, fp, idx, mask, offset, gp)
+        parts = [
+            self._embed(p[:, a:a + c], fp[:, a:a + c], idx[:, a:a + c], mask[:, a:a + c], offset[:, a:a + c], gp)
+            for a in range(0, M, c)
+        ]  # fmt: skip
+        return tuple(torch.cat(t, dim=1) for t in zip(*parts))
+
+    def _embed(
+        self, p: Tensor, fp: Tensor, idx: Tensor, mask: Tensor, offset: Tensor, gp: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The MLP, max pool and soft match of keypoints ``p`` given their candidates."""
+        gq = gather_points(gp, idx)  # B x M x K x H
         # first layer: proj_g(g_j) + proj_x(q_j - p_i) in one addmm, + proj_f(f_i) broadcast
         H = gq.shape[-1]
         x0 = torch.addmm(
             gq.reshape(-1, H), offset.reshape(-1, 3).to(gq.dtype), self.proj_x.weight.t().to(gq.dtype)
         ).view(gq.shape)
-        h = self.mlp(x0 + self.proj_f(f)[:, :, None, :])  # B x M x K x H
+        h = self.mlp(x0 + fp[:, :, None, :])  # B x M x K x H
         # the max pool needs no mask: the ball query pads a row with its first hit (the same
         # h), and rows with no hit at all (valid False) are zeroed below
         e = h.amax(dim=2)  # B x M x H

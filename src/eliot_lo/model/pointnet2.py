@@ -73,6 +73,11 @@ def last_axis_norm(kind: str, c: int) -> nn.Module:
     return nn.Identity()
 
 
+#: centres grouped at a time in inference (see :meth:`SetAbstractionMSG._pool`): 512 x 16
+#: neighbours x 32 float32 channels are 1 MiB, the size that measured fastest here
+POOL_CHUNK = 512
+
+
 class SetAbstractionMSG(nn.Module):
     """Multi-scale-grouping set abstraction.
 
@@ -154,7 +159,19 @@ class SetAbstractionMSG(nn.Module):
     def _pool(
         self, xyz: Tensor, features: Tensor | None, new_xyz: Tensor, groups: list[Tensor]
     ) -> Tensor:
-        """Grouped offsets (+ features) -> shared MLP -> max over neighbours, per scale."""
+        """Grouped offsets (+ features) -> shared MLP -> max over neighbours, per scale.
+
+        Without autograd the centres are taken :data:`POOL_CHUNK` at a time (each centre's
+        feature depends on its own group only; the same values, exactly): the grouped
+        ``[chunk, K, C]`` tensors then stay in cache, 2-3x faster than one pass over all
+        the candidate centres of ``irfe.mode = "knn"`` on a 2-core CPU.
+        """
+        M = new_xyz.shape[1]
+        if not torch.is_grad_enabled() and M > POOL_CHUNK:
+            return torch.cat([
+                self._pool(xyz, features, new_xyz[:, a:a + POOL_CHUNK], [g[:, a:a + POOL_CHUNK] for g in groups])
+                for a in range(0, M, POOL_CHUNK)
+            ], dim=1)  # fmt: skip
         outs = []
         for idx, radius, mlp in zip(groups, self.radii, self.mlps):
             grouped = gather_points(xyz, idx) - new_xyz[:, :, None, :]  # B x M x K x 3

@@ -75,6 +75,11 @@ try:  # optional fast FPS on CPU (eliot-lo[fast])
 except ImportError:  # pragma: no cover - exercised only without the extra
     _fpsample = None
 
+try:  # optional faster k-d tree on CPU (eliot-lo[baselines])
+    import small_gicp as _small_gicp
+except ImportError:  # pragma: no cover - exercised only without the extra
+    _small_gicp = None
+
 
 def squared_distance(a: Tensor, b: Tensor) -> Tensor:
     """``|a - b|^2`` over the last axis (size 3) as ``(dx*dx + dy*dy) + dz*dz`` (broadcasts)."""
@@ -306,7 +311,9 @@ def knn_query(xyz: Tensor, centers: Tensor, k: int, radius: float | None = None)
     """
     B, N, _ = xyz.shape
     k_eff = min(int(k), N)
-    if xyz.device.type == "cpu":
+    if xyz.device.type == "cpu" and _small_gicp is not None:
+        res = _knn_small_gicp(xyz, centers, k_eff, radius)
+    elif xyz.device.type == "cpu":
         from scipy.spatial import cKDTree
 
         pts_all = xyz.detach().to(torch.float32).numpy()
@@ -330,6 +337,25 @@ def knn_query(xyz: Tensor, centers: Tensor, k: int, radius: float | None = None)
     if k_eff < k:  # fewer points than k: repeat the nearest
         res = torch.cat([res, res[..., :1].expand(-1, -1, k - k_eff)], dim=-1)
     return res.to(xyz.device)
+
+
+def _knn_small_gicp(xyz: Tensor, centers: Tensor, k: int, radius: float | None) -> Tensor:
+    """:func:`knn_query` on CPU by small_gicp's k-d tree (nanoflann): the same neighbours as
+    scipy's ``cKDTree`` at about half its time for 1536 centres in 4096 points."""
+    pts_all = xyz.detach().to(torch.float64).numpy()
+    ctr_all = centers.detach().to(torch.float64).numpy()
+    threads = max(1, torch.get_num_threads())
+    out = np.empty(ctr_all.shape[:2] + (k,), dtype=np.int64)
+    for b in range(pts_all.shape[0]):
+        tree = _small_gicp.KdTree(np.ascontiguousarray(pts_all[b]), num_threads=threads)
+        idx, d2 = tree.batch_knn_search(np.ascontiguousarray(ctr_all[b]), k, num_threads=threads)
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1, k)
+        if radius is not None:
+            far = np.asarray(d2).reshape(-1, k) >= float(radius) ** 2
+            first = np.where(far[:, :1], 0, idx[:, :1])  # as the cKDTree path: 0 if none
+            idx = np.where(far, first, idx)
+        out[b] = idx
+    return torch.from_numpy(out)
 
 
 def knn_within(xyz: Tensor, centers: Tensor, idx: Tensor, k: int, radius: float) -> Tensor:

@@ -25,7 +25,18 @@ the next one, i.e. it predicts the motion over the gap directly).
 Hybrid (:class:`EliotGicpEstimator`): ELiOT's ``T_{k-1}_k`` is the initial guess of a GICP
 refinement of scan ``k`` against scan ``k-1`` (small_gicp, the previous scan's preprocessed
 cloud and tree reused); the learned model removes the need for a motion model, GICP adds
-registration accuracy.
+registration accuracy. By default (``starts``) GICP also runs from the constant-velocity
+guess that plain ``gicp`` uses, and the result that aligns the scans better (the lower
+trimmed chamfer residual, :meth:`PairRegistration.residual`) is kept: each start fails
+where the other is good (the network's guess on motions beyond its training range, ~9 m
+between scans; the constant-velocity guess after a dropped scan or a hard stop), and GICP
+from a poor start lands in a wrong minimum that the residual tells apart. The first start
+(the network's) is kept unless another aligns clearly better (``switch_margin``, 10 %): where
+one start was wrong the residuals differed ~2x (hard drive every 3rd scan, frame 168: 0.39
+against 0.16 m^2), where the scans hardly overlap both are poor and differ by < 0.1 %
+(held-out 08, frames 20-25), and there the network's guess is the better one. Measured on the
+held-out and hard simulated drives (``benchmarks/bench_eliot_register.py``; figures in
+``eliot_lo/weights/README.md``). ``starts: [eliot]`` is the single-start hybrid.
 """
 
 from __future__ import annotations
@@ -35,7 +46,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from eliot_lo.core.geometry import dual_quat_to_matrix
 from eliot_lo.errors import EliotError
@@ -231,6 +242,25 @@ class EliotGicpConfig(EliotConfig):
     """ELiOT settings plus the GICP refinement's (:class:`ClassicConfig`, registration GICP)."""
 
     gicp: ClassicConfig = Field(default_factory=lambda: ClassicConfig(registration="GICP"))
+    starts: list[Literal["eliot", "constant_velocity"]] = Field(
+        default_factory=lambda: ["eliot", "constant_velocity"],
+        min_length=1,
+        description="initial guesses GICP runs from; the best-aligned result is kept, the first "
+        "guess when none converges (see the module docstring)",
+    )
+
+    switch_margin: float = Field(
+        0.1, ge=0, lt=1,
+        description="GICP's result from a later start replaces the first start's only when its "
+        "residual is lower by more than this fraction",
+    )
+
+    @field_validator("starts")
+    @classmethod
+    def _distinct(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError(f"starts repeats a guess: {v}")
+        return v
 
 
 class EliotGicpEstimator(FrameToFrameEstimator):
@@ -252,7 +282,16 @@ class EliotGicpEstimator(FrameToFrameEstimator):
     def _pair(self, points, timestamp, T_ref_guess):
         T_eliot = self.net.next(points)
         self.last_prediction = T_eliot
-        return self.reg.align(points, T_eliot)
+        guesses = [T_eliot if s == "eliot" else T_ref_guess for s in self.cfg.starts]
+        return self.reg.align(points, guesses[0], guesses[1:], margin=self.cfg.switch_margin)
+
+    @property
+    def last_result(self) -> dict[str, Any]:
+        """The GICP refinement's last result; ``start`` names the guess that won."""
+        out = dict(self.reg.last_result)
+        if "start" in out:
+            out["start"] = self.cfg.starts[out["start"]]
+        return out
 
     def _reset(self):
         super()._reset()

@@ -57,6 +57,7 @@ __all__ = [
 
 #: default largest share of skipped frames before a run is given up as hopeless
 DEFAULT_MAX_SKIPPED = 0.5
+PROGRESS_PERIOD = 0.1  # seconds between progress bar redraws (outside the timed registration)
 
 
 class OdometryPipeline:
@@ -210,8 +211,10 @@ class OdometryPipeline:
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("{task.fields[hz]}"), TimeElapsedColumn(),
             console=self._get_console(), disable=not self.progress, transient=False,
-        )
+            auto_refresh=False,  # drawn between frames below: rich's refresh thread holds the
+        )  # GIL while it draws, which cost ~10 ms of a 40 ms ELiOT frame when it ran meanwhile
         total_ms = 0.0
+        drawn = 0.0
         with progress:
             task = progress.add_task(est.name, total=n, hz="")
             for i in range(0, n, step):
@@ -230,6 +233,9 @@ class OdometryPipeline:
                 done = [k for k in range(ids.stop) if k not in messages]
                 hz = 1000.0 * len(done) / total_ms if total_ms > 0 and done else float("nan")
                 progress.update(task, advance=len(ids), hz=f"{hz:6.1f} Hz" if np.isfinite(hz) else "")
+                if time.perf_counter() - drawn > PROGRESS_PERIOD or ids.stop == n:
+                    progress.refresh()
+                    drawn = time.perf_counter()
         poses = np.stack(est.poses)
         skipped = np.array(est.skipped, dtype=bool)
         registered = ~skipped & ~failed
