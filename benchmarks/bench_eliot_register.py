@@ -8,7 +8,8 @@ Simulates (once; kept in ``--data``) held-out drives that no training preset use
   lateral acceleration up to 6 m/s^2), where a constant-velocity guess is poor;
 * ``41``, ``42``: every 3rd scan of KITTI 07 and 10 (about 3 m between scans at speed);
 * ``43``, ``44``: KITTI 07 and 10 with dropped scans (gaps of 1 to 3 frames at random);
-* ``45``: every 3rd scan of the hard drive ``31``.
+* ``45``: every 3rd scan of the hard drive ``31``;
+* ``46``: the hard drive ``31`` with dropped scans (gaps of 1 to 3 frames, as ``43``).
 
 and runs ``eliot``, ``gicp`` and ``eliot_gicp`` on them with
 :func:`eliot_lo.odometry.benchmark.run_benchmark` (the code of ``eliot benchmark``), plus
@@ -32,7 +33,8 @@ import numpy as np
 
 HELDOUT = {"07": ("07", 0), "08": ("08", 0), "09": ("09", 0), "10": ("10", 0),
            "21": ("random", 101), "22": ("random", 102)}  # fmt: skip
-HARD = {"31": "hard", "41": "07/3", "42": "10/3", "43": "07/drop", "44": "10/drop", "45": "hard/3"}
+HARD = {"31": "hard", "41": "07/3", "42": "10/3", "43": "07/drop", "44": "10/drop", "45": "hard/3",
+        "46": "hard/drop"}  # fmt: skip
 #: dropped scans: the gap between consecutive kept scans is drawn from 1..3 frames (seed 7),
 #: so a constant-velocity guess (the last motion again) is off by one or two frames' motion
 #: whenever the gap changes; neither method sees timestamps
@@ -66,6 +68,10 @@ def ensure(root: Path, seq: str, spec, frames: int) -> None:
     elif spec == "hard/3":  # every 3rd scan of the hard drive
         T, t = _hard_drive(3 * frames)
         T, t, seed = T[::3], t[::3], 103
+    elif spec == "hard/drop":  # the hard drive with dropped scans
+        keep = _dropped(frames)
+        T, t = _hard_drive(int(keep[-1]) + 1)
+        T, t, seed = T[keep], t[keep], 103
     elif spec.endswith("/drop"):  # a KITTI trajectory with dropped scans
         keep = _dropped(frames)
         T, t = load_trajectory(spec.split("/")[0], frames=range(int(keep[-1]) + 1))

@@ -533,6 +533,7 @@ def test_tiny_model_overfits_eight_pairs(rng):
     assert t_err < 0.05
 
 
+@pytest.mark.slow  # ~17 s: the test above holds the same overfit at 256 points in ~3 s
 def test_tiny_preset_overfits_eight_pairs_at_1024_points(rng):
     loss0, loss, t_err = _overfit(rng, pairs=8, num_points=1024, n_key=64, steps=300)
     assert loss < loss0 / 10

@@ -196,13 +196,13 @@ def test_hybrid_refines_the_network_guess_with_gicp(drive, weights):
     np.testing.assert_allclose(est.last_prediction, true_rel[-1] @ off)
 
 
-@pytest.mark.parametrize("starts", [["eliot", "constant_velocity"], ["eliot"]])
-def test_hybrid_keeps_the_better_start(drive, weights, starts):
+@pytest.mark.parametrize("two_starts", [True, False])
+def test_hybrid_keeps_the_better_start(drive, weights, two_starts):
     """A network guess 2.5 m / 25 deg off: GICP from it lands in a wrong minimum (or is
     refused), the constant-velocity start registers, and the residual picks that one; the
     single-start hybrid keeps the bad result."""
     poses, scans = drive
-    est = make_estimator("eliot_gicp", weights=weights, starts=starts)
+    est = make_estimator("eliot_gicp", weights=weights, constant_velocity_start=two_starts)
     true_rel = relative_motions(poses)
     off = make_se3(axis_angle_to_matrix([0.0, 0.0, np.radians(25.0)]), [2.5, 0.0, 0.0])
     calls = iter(range(len(true_rel)))
@@ -216,11 +216,40 @@ def test_hybrid_keeps_the_better_start(drive, weights, starts):
     for s in scans:
         est.register_frame(s)
     errs = [_pose_err(T, G) for T, G in zip(est.poses, poses)]
-    if len(starts) == 2:
+    if two_starts:
         assert all(t < 0.03 and r < 0.1 for t, r in errs), errs
-        assert est.last_result["start"] == "constant_velocity" and est.last_result["starts"] == 2
+        assert est.last_result["start"] == "constant_velocity"
     else:
         assert max(t for t, _ in errs) > 0.5, errs
+        assert est.last_result["start"] == "eliot"
+
+
+def test_hybrid_keeps_the_network_where_the_minima_align_alike(drive, weights, monkeypatch):
+    """Two different minima with residuals within the margin: the network's result stays;
+    lowering the margin to 0 hands the frame to the lower residual."""
+    from eliot_lo.odometry.classic import PairRegistration
+
+    poses, scans = drive
+    true_rel = relative_motions(poses)
+    for margin, want in [(0.99, "eliot"), (0.0, "constant_velocity")]:
+        est = make_estimator("eliot_gicp", weights=weights, switch_margin=margin)
+        off = make_se3(np.eye(3), [0.0, 1.5, 0.0])  # the constant-velocity start is 0.8 m off
+        calls = iter(range(len(true_rel)))
+        real_next = est.net.next
+
+        def next_off(points, calls=calls, real_next=real_next):
+            real_next(points)
+            return true_rel[next(calls)] @ off
+
+        est.net.next = next_off
+        # GICP leaves each start where it is: two minima, the network's the worse one
+        monkeypatch.setattr(PairRegistration, "refine", lambda self, src, guess: (np.asarray(guess, float).copy(),
+                            {"failed": False, "num_inliers": 100}))  # fmt: skip
+        for s in scans[:2]:
+            est.register_frame(s)
+        info = est.last_result
+        assert info["start"] == want, margin
+        assert info["residual"] < info["residual_other"] if want != "eliot" else info["residual"] > info["residual_other"]
 
 
 def test_residual_ranks_the_true_motion_first(drive):
@@ -229,20 +258,11 @@ def test_residual_ranks_the_true_motion_first(drive):
     poses, scans = drive
     reg = PairRegistration(ClassicConfig())
     reg.set_target(scans[0])
-    source, _ = reg._prepare(reg._xyz(scans[1]))
+    source = reg.prepare_source(scans[1])
     T = inverse(poses[0]) @ poses[1]
     off = make_se3(axis_angle_to_matrix([0.0, 0.0, np.radians(2.0)]), [0.3, 0.0, 0.0])
     r_true, r_off = reg.residual(source, T), reg.residual(source, T @ off)
     assert 0 <= r_true < 0.5 * r_off <= reg.cfg.max_correspondence_distance**2
-
-
-def test_hybrid_starts_are_validated(weights):
-    with pytest.raises(EliotError, match="starts"):
-        make_estimator("eliot_gicp", weights=weights, starts=[])
-    with pytest.raises(EliotError, match="starts"):
-        make_estimator("eliot_gicp", weights=weights, starts=["eliot", "eliot"])
-    with pytest.raises(EliotError, match="starts"):
-        make_estimator("eliot_gicp", weights=weights, starts=["imu"])
 
 
 def test_skipped_frame_is_carried_forward_and_the_gap_is_registered(drive):
@@ -300,10 +320,13 @@ def test_open3d_backend_is_optional():
         with pytest.raises(EliotError, match=r"open3d.*pip install"):
             make_estimator("icp_pt2pl", backend="open3d")
     else:  # pragma: no cover - only where open3d is installed
-        _, scans = box_world_scans(3)
+        poses, scans = box_world_scans(3)
         est = make_estimator("icp_pt2pl", backend="open3d")
         for s in scans:
             est.register_frame(s)
+        for T, G in zip(est.poses, poses):  # the same bound as the small_gicp backends'
+            t_err, r_err = _pose_err(T, G)
+            assert t_err < 0.03 and r_err < 0.1
 
 
 def test_divergence_keeps_the_guess(drive):

@@ -64,7 +64,6 @@ against a local voxel map with an adaptive threshold, configured through its own
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -116,17 +115,6 @@ class ClassicConfig(BaseModel):
             "transform) is a divergence: the guess is kept (None: accept any result)"
         ),
     )
-
-
-#: two initial guesses closer than this (metres, degrees) give one registration result, so a
-#: multi-start alignment (:meth:`PairRegistration.align`) runs only the first of them
-SAME_START = (0.02, 0.1)
-
-
-def _same_start(A: np.ndarray, B: np.ndarray) -> bool:
-    D = inverse(A) @ B
-    angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-    return bool(np.linalg.norm(D[:3, 3]) < SAME_START[0] and angle < SAME_START[1])
 
 
 def crop_range(points: np.ndarray, min_range: float = 0.0, max_range: float | None = None) -> np.ndarray:
@@ -221,63 +209,43 @@ class PairRegistration:
     def set_target(self, points: np.ndarray) -> None:
         self._target, self._target_tree = self._prepare(self._xyz(points))
 
-    def align(
-        self,
-        points: np.ndarray,
-        T_target_guess: np.ndarray,
-        alternatives: Sequence[np.ndarray] = (),
-        margin: float = 0.1,
-    ) -> np.ndarray:
-        """``T_target_source`` of ``points`` w.r.t. the stored target; ``points`` becomes the target.
-
-        ``alternatives``: further initial guesses (multi-start). The registration then also
-        runs from each of them (skipping one within :data:`SAME_START` of a start already
-        run, which would converge to the same result). The result from ``T_target_guess``
-        (the guess trusted most) is kept unless another plausible result has a
-        :meth:`residual` lower by more than the fraction ``margin``; then the lowest one is
-        kept. If none is plausible, ``T_target_guess`` itself is. ``last_result["start"]``:
-        the index of the start that won (0: ``T_target_guess``), ``last_result["starts"]``:
-        how many ran.
-        """
-        if self._target is None:
-            raise EliotError("PairRegistration.align called before set_target")
-        source, source_tree = self._prepare(self._xyz(points))
-        guess = np.asarray(T_target_guess, dtype=np.float64)
-        starts = [guess]
-        for alt in alternatives:
-            alt = np.asarray(alt, dtype=np.float64)
-            if not any(_same_start(alt, g) for g in starts):
-                starts.append(alt)
-        results = []
-        for i, start in enumerate(starts):
-            T, info = self._run(source, start)
-            if self._plausible(T, start, info):
-                info["start"] = i
-                results.append((T, info))
-        if not results:
-            T, info = guess.copy(), dict(info, failed=True, start=0)
-        else:
-            if len(results) > 1:
-                cost = [self.residual(source, T) for T, _ in results]
-                best = int(np.argmin(cost))
-                if results[0][1]["start"] == 0 and cost[best] >= (1.0 - margin) * cost[0]:
-                    best = 0  # no clearly better alignment: keep the trusted start's
-                T, info = results[best]
-                info["residual"] = float(cost[best])
-            T = T.copy()
-            T[:3, :3] = orthonormalize(T[:3, :3])
-        info["starts"] = len(starts)
-        self.last_result = info
-        self._target, self._target_tree = source, source_tree
+    def align(self, points: np.ndarray, T_target_guess: np.ndarray) -> np.ndarray:
+        """``T_target_source`` of ``points`` w.r.t. the stored target; ``points`` becomes the
+        target. The three steps below in one call."""
+        source = self.prepare_source(points)
+        T, self.last_result = self.refine(source, T_target_guess)
+        self.advance(source)
         return T
 
-    def residual(self, source: Any, T_target_source: np.ndarray) -> float:
+    def prepare_source(self, points: np.ndarray) -> tuple[Any, Any]:
+        """A scan preprocessed for :meth:`refine` (and, after :meth:`advance`, as the target)."""
+        if self._target is None:
+            raise EliotError("PairRegistration.align called before set_target")
+        return self._prepare(self._xyz(points))
+
+    def refine(self, source: tuple[Any, Any], T_target_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """Register a prepared source from ``T_target_guess`` -> ``(T_target_source, info)``;
+        an implausible result (too few inliers, not rigid, beyond ``max_correction``) gives
+        the guess back with ``info["failed"]`` True. The target stays as it is."""
+        guess = np.asarray(T_target_guess, dtype=np.float64)
+        T, info = self._run(source[0], guess)
+        if not self._plausible(T, guess, info):
+            return guess.copy(), dict(info, failed=True)
+        T = T.copy()
+        T[:3, :3] = orthonormalize(T[:3, :3])
+        return T, info
+
+    def advance(self, source: tuple[Any, Any]) -> None:
+        """Make a prepared source the target of the next registration."""
+        self._target, self._target_tree = source
+
+    def residual(self, source: tuple[Any, Any], T_target_source: np.ndarray) -> float:
         """How well ``T_target_source`` aligns a prepared ``source`` with the target: the mean
         over the source's (downsampled) points of ``min(d, tau)^2``, with ``d`` the distance
         to the nearest target point and ``tau`` = ``max_correspondence_distance`` (a trimmed
         chamfer distance: each point counts at most tau^2, so overlap and accuracy are
         weighed on one scale, whichever registration produced ``T``)."""
-        src, tgt = self._cloud_points(source), self._cloud_points(self._target)
+        src, tgt = self._cloud_points(source[0]), self._cloud_points(self._target)
         y = src @ T_target_source[:3, :3].T + T_target_source[:3, 3]
         tau2 = float(self.cfg.max_correspondence_distance) ** 2
         if self._target_tree is not None:  # small_gicp's KdTree of the target

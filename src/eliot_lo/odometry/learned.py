@@ -25,18 +25,27 @@ the next one, i.e. it predicts the motion over the gap directly).
 Hybrid (:class:`EliotGicpEstimator`): ELiOT's ``T_{k-1}_k`` is the initial guess of a GICP
 refinement of scan ``k`` against scan ``k-1`` (small_gicp, the previous scan's preprocessed
 cloud and tree reused); the learned model removes the need for a motion model, GICP adds
-registration accuracy. By default (``starts``) GICP also runs from the constant-velocity
-guess that plain ``gicp`` uses, and the result that aligns the scans better (the lower
-trimmed chamfer residual, :meth:`PairRegistration.residual`) is kept: each start fails
-where the other is good (the network's guess on motions beyond its training range, ~9 m
-between scans; the constant-velocity guess after a dropped scan or a hard stop), and GICP
-from a poor start lands in a wrong minimum that the residual tells apart. The first start
-(the network's) is kept unless another aligns clearly better (``switch_margin``, 10 %): where
-one start was wrong the residuals differed ~2x (hard drive every 3rd scan, frame 168: 0.39
-against 0.16 m^2), where the scans hardly overlap both are poor and differ by < 0.1 %
-(held-out 08, frames 20-25), and there the network's guess is the better one. Measured on the
-held-out and hard simulated drives (``benchmarks/bench_eliot_register.py``; figures in
-``eliot_lo/weights/README.md``). ``starts: [eliot]`` is the single-start hybrid.
+registration accuracy.
+
+Two starts (``constant_velocity_start``, default on). GICP also runs from the
+constant-velocity guess that plain ``gicp`` uses; each start fails where the other is good
+(the network's guess on motions beyond its training range, ~9 m between scans; the
+constant-velocity guess after a dropped scan or a hard stop), and GICP from a poor start
+lands in another minimum. The rule:
+
+* both results in one minimum (within :data:`SAME_MINIMUM`; they differ only by where GICP
+  stopped): the constant-velocity start's, i.e. plain GICP's own result;
+* two minima: the network's, unless the other aligns the scans clearly better, its trimmed
+  chamfer residual (:meth:`PairRegistration.residual`) lower by more than ``switch_margin``
+  (10 %). Where one start was wrong the residuals differed ~2x (hard drive every 3rd scan,
+  frame 168: 0.39 against 0.16 m^2; 07 with dropped scans, frame 195: 2.5x); where the scans
+  hardly overlap both minima are poor and their residuals differ by < 0.2 % (held-out 08,
+  frames 20-25), and there the network's is the better one;
+* one plausible result: that one; none: the network's guess.
+
+So the hybrid is GICP wherever both starts agree, and the network decides where they do not
+(``benchmarks/bench_eliot_register.py``; figures in ``eliot_lo/weights/README.md``).
+``constant_velocity_start: false`` is the single-start hybrid (GICP from the network's guess).
 """
 
 from __future__ import annotations
@@ -46,9 +55,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 
-from eliot_lo.core.geometry import dual_quat_to_matrix
+from eliot_lo.core.geometry import dual_quat_to_matrix, inverse, rotation_angle
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import FrameToFrameEstimator
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
@@ -242,25 +251,25 @@ class EliotGicpConfig(EliotConfig):
     """ELiOT settings plus the GICP refinement's (:class:`ClassicConfig`, registration GICP)."""
 
     gicp: ClassicConfig = Field(default_factory=lambda: ClassicConfig(registration="GICP"))
-    starts: list[Literal["eliot", "constant_velocity"]] = Field(
-        default_factory=lambda: ["eliot", "constant_velocity"],
-        min_length=1,
-        description="initial guesses GICP runs from; the best-aligned result is kept, the first "
-        "guess when none converges (see the module docstring)",
+    constant_velocity_start: bool = Field(
+        True, description="also run GICP from the constant-velocity guess (see the module docstring)"
     )
-
     switch_margin: float = Field(
         0.1, ge=0, lt=1,
-        description="GICP's result from a later start replaces the first start's only when its "
-        "residual is lower by more than this fraction",
+        description="where the two starts reach different minima, the constant-velocity start's "
+        "result replaces the network's only when its residual is lower by more than this fraction",
     )
 
-    @field_validator("starts")
-    @classmethod
-    def _distinct(cls, v: list[str]) -> list[str]:
-        if len(set(v)) != len(v):
-            raise ValueError(f"starts repeats a guess: {v}")
-        return v
+
+#: two GICP results closer than this (metres, degrees) are one minimum: they differ only by
+#: where the iterations stopped (results from different starts differed by up to 0.08 deg on
+#: the held-out drives where they converged alike)
+SAME_MINIMUM = (0.05, 0.5)
+
+
+def _same_minimum(A: np.ndarray, B: np.ndarray) -> bool:
+    D = inverse(A) @ B
+    return bool(np.linalg.norm(D[:3, 3]) < SAME_MINIMUM[0] and np.degrees(rotation_angle(D)) < SAME_MINIMUM[1])
 
 
 class EliotGicpEstimator(FrameToFrameEstimator):
@@ -282,16 +291,40 @@ class EliotGicpEstimator(FrameToFrameEstimator):
     def _pair(self, points, timestamp, T_ref_guess):
         T_eliot = self.net.next(points)
         self.last_prediction = T_eliot
-        guesses = [T_eliot if s == "eliot" else T_ref_guess for s in self.cfg.starts]
-        return self.reg.align(points, guesses[0], guesses[1:], margin=self.cfg.switch_margin)
+        reg = self.reg
+        source = reg.prepare_source(points)
+        if self.cfg.constant_velocity_start:
+            T_cv, info_cv = reg.refine(source, T_ref_guess)
+            if _same_minimum(T_ref_guess, T_eliot):  # one start suffices
+                T, info = T_cv, dict(info_cv, start="both")
+            else:
+                T, info = self._choose(source, reg.refine(source, T_eliot), (T_cv, info_cv))
+        else:
+            T, info = reg.refine(source, T_eliot)
+            info["start"] = "eliot"
+        reg.advance(source)
+        reg.last_result = info
+        return T
+
+    def _choose(self, source, net: tuple, cv: tuple) -> tuple[np.ndarray, dict[str, Any]]:
+        """The rule of the module docstring for GICP's results from the two starts."""
+        (T_n, i_n), (T_c, i_c) = net, cv
+        if i_n["failed"] and i_c["failed"]:
+            return T_n, dict(i_n, start="eliot")  # the network's guess itself
+        if i_n["failed"] or i_c["failed"]:
+            return (T_c, dict(i_c, start="constant_velocity")) if i_n["failed"] else (T_n, dict(i_n, start="eliot"))
+        if _same_minimum(T_n, T_c):
+            return T_c, dict(i_c, start="both")
+        r_n, r_c = self.reg.residual(source, T_n), self.reg.residual(source, T_c)
+        if r_c < (1.0 - self.cfg.switch_margin) * r_n:
+            return T_c, dict(i_c, start="constant_velocity", residual=r_c, residual_other=r_n)
+        return T_n, dict(i_n, start="eliot", residual=r_n, residual_other=r_c)
 
     @property
     def last_result(self) -> dict[str, Any]:
-        """The GICP refinement's last result; ``start`` names the guess that won."""
-        out = dict(self.reg.last_result)
-        if "start" in out:
-            out["start"] = self.cfg.starts[out["start"]]
-        return out
+        """The GICP refinement's last result; ``start``: whose result was kept ('eliot',
+        'constant_velocity', or 'both' when they reached one minimum)."""
+        return dict(self.reg.last_result)
 
     def _reset(self):
         super()._reset()
