@@ -11,6 +11,8 @@ On CUDA the run uses ``bf16-mixed`` and, unless ``--batch`` is given, the larges
 (powers of two) for which a forward + backward fits in GPU memory. Example::
 
     python3 benchmarks/bench_train.py --presets tiny kitti --threads 2 --json bench_train.json
+    python3 benchmarks/bench_train.py --presets sim_cpu_flow --threads 2 --steps 10 \\
+        --variant fp32=trainer.precision=32-true --variant bf16=trainer.precision=bf16-mixed
 """
 
 from __future__ import annotations
@@ -78,13 +80,13 @@ def largest_batch(cfg, device: str, limit: int = 256) -> int:
     return max(best, 2)
 
 
-def bench_preset(preset: str, root: Path, work: Path, args) -> dict:
+def bench_preset(preset: str, root: Path, work: Path, args, extra: list[str] = ()) -> dict:
     cuda = torch.cuda.is_available() and args.device != "cpu"
     over = [
         "data.train_sequences=[0]", "data.val_sequences=[1]", f"data.cache_dir={work / 'cache'}",
         f"data.num_workers={args.workers}", "trainer.progress_bar=false",
         "trainer.checkpoint_every_n_steps=100000", "val.every_n_steps=100000",
-        f"trainer.accelerator={'gpu' if cuda else 'cpu'}", "trainer.devices=1",
+        f"trainer.accelerator={'gpu' if cuda else 'cpu'}", "trainer.devices=1", *extra,
     ]
     cfg = load_experiment_config(preset, over)
     batch = args.batch or (largest_batch(cfg, "cuda") if cuda else (4 if preset == "tiny" else 2))
@@ -136,6 +138,9 @@ def main() -> None:
     ap.add_argument("--azimuth-bins", type=int, default=None, help="simulator azimuth bins (default: sensor's)")
     ap.add_argument("--data", type=Path, default=None, help="existing KITTI-layout root with sequences 00, 01")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--variant", action="append", default=None, metavar="NAME=OVERRIDES",
+                    help="run every preset once per variant, with comma-separated overrides, e.g. "
+                    "'bf16=trainer.precision=bf16-mixed' (repeatable; default: the preset as it is)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -146,12 +151,16 @@ def main() -> None:
         if root is None:
             root = work / "data"
             simulate_data(root, args.frames, args.azimuth_bins)
-        rows = [bench_preset(p, root, work, args) for p in args.presets]
+        variants = [v.split("=", 1) for v in args.variant] if args.variant else [("preset", "")]
+        rows = []
+        for name, over in variants:
+            for p in args.presets:
+                rows.append(dict(bench_preset(p, root, work, args, [o for o in over.split(",") if o]), variant=name))
 
-    print(f"{'preset':8} {'device':28} {'precision':10} {'points':>7} {'batch':>5} {'pairs/s':>9} "
+    print(f"{'variant':10} {'preset':12} {'device':28} {'precision':10} {'points':>7} {'batch':>5} {'pairs/s':>9} "
           f"{'s/step':>8} {'data pairs/s':>12}")
     for r in rows:
-        print(f"{r['preset']:8} {r['device'][:28]:28} {r['precision']:10} {r['num_points']:7d} {r['batch']:5d} "
+        print(f"{r['variant'][:10]:10} {r['preset'][:12]:12} {r['device'][:28]:28} {r['precision']:10} {r['num_points']:7d} {r['batch']:5d} "
               f"{r['train_pairs_per_s']:9.2f} {r['s_per_step']:8.3f} {r['data_pairs_per_s']:12.1f}")
     if args.json:
         args.json.write_text(json.dumps({"machine": platform.node(), "torch": torch.__version__, "results": rows},
