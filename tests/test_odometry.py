@@ -329,6 +329,37 @@ def test_open3d_backend_is_optional():
             assert t_err < 0.03 and r_err < 0.1
 
 
+
+@pytest.mark.parametrize(
+    "setting, value",
+    [("reuse_target", False), ("num_threads", 4), ("rotation_epsilon", 1e-4), ("translation_epsilon", 1e-4)],
+)
+def test_open3d_backend_refuses_the_settings_it_would_ignore(setting, value):
+    """Checked before open3d is imported: refused whether or not it is installed, through
+    the method table and by PairRegistration itself; small_gicp takes the same setting."""
+    with pytest.raises(EliotError, match=rf"backend 'open3d' ignores {setting} .*small_gicp"):
+        make_estimator("icp_pt2pl", backend="open3d", **{setting: value})
+    from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
+
+    with pytest.raises(EliotError, match=setting):
+        PairRegistration(ClassicConfig(backend="open3d", **{setting: value}))
+    assert make_estimator("icp_pt2pl", **{setting: value}).cfg.backend == "small_gicp"
+
+
+def test_open3d_backend_ignores_nothing_else():
+    """Every other setting is read by the Open3D path (or by PairRegistration for both)."""
+    import inspect
+
+    from eliot_lo.odometry import classic
+
+    refused = set(classic.Open3dBackend.ignores)
+    assert refused == {"reuse_target", "num_threads", "rotation_epsilon", "translation_epsilon"}
+    used = "".join(inspect.getsource(c) for c in (classic._Backend, classic.Open3dBackend, classic.PairRegistration))
+    used += inspect.getsource(classic.FrameToFrameICP)  # initial_guess
+    for setting in set(classic.ClassicConfig.model_fields) - refused - {"backend"}:
+        assert f"cfg.{setting}" in used, setting
+
+
 def test_divergence_keeps_the_guess(drive):
     """A registration that jumps farther than max_correction from the guess is rejected."""
     _, scans = drive

@@ -22,7 +22,14 @@ cloud registration", JOSS 2024) is the default. Two ways of calling it are offer
 
 ``open3d`` reproduces the Open3D pipeline (``registration_icp`` with point-to-point /
 point-to-plane estimation, ``registration_generalized_icp``) that the paper's baselines are
-usually run with; it is an optional extra (``pip install eliot-lo[open3d]``).
+usually run with; it is an optional extra (``pip install eliot-lo[open3d]``). It has no use
+for ``reuse_target``, ``num_threads``, ``rotation_epsilon`` and ``translation_epsilon``
+and refuses them (:class:`~eliot_lo.errors.EliotError` naming the setting) unless they are
+at their defaults.
+
+One class per backend (:class:`SmallGicpBackend`, :class:`Open3dBackend`, chosen by
+:data:`BACKENDS`) prepares scans and registers them; :class:`PairRegistration` holds the
+target and the checks common to both.
 
 Choices the paper leaves open, all settings of :class:`ClassicConfig`: the voxel size
 (0.25 m, small_gicp's KITTI example), the correspondence distance (1 m), neighbours for
@@ -74,11 +81,14 @@ from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator, FrameToFrameEstimator
 
 __all__ = [
+    "BACKENDS",
     "ClassicConfig",
     "FrameToFrameICP",
     "KissICPConfig",
     "KissICPEstimator",
+    "Open3dBackend",
     "PairRegistration",
+    "SmallGicpBackend",
     "crop_range",
 ]
 
@@ -128,74 +138,84 @@ def crop_range(points: np.ndarray, min_range: float = 0.0, max_range: float | No
     return points[keep]
 
 
-class PairRegistration:
-    """Scan-to-previous-scan registration, one scan at a time (shared by ``gicp`` and the
-    ELiOT + GICP hybrid).
+class _Backend:
+    """One registration library behind :class:`PairRegistration`: it prepares a scan
+    (:meth:`prepare` -> ``(cloud, tree)``), registers a prepared source against a prepared
+    target (:meth:`register`) and reads a prepared cloud's points back.
 
-    ``set_target(points)`` stores a scan as the target; ``align(points, T_target_guess)``
-    returns ``T_target_source`` for a new scan and makes it the next target.
-    ``last_result`` holds ``converged``, ``iterations``, ``num_inliers`` and ``error`` of the
-    last alignment.
+    ``ignores``: the :class:`ClassicConfig` settings the library has no use for, each with
+    the reason; a setting among them that differs from its default is refused with
+    :class:`EliotError` (naming it) before the library is imported, rather than ignored.
     """
 
+    name: str = ""
+    ignores: dict[str, str] = {}
+
     def __init__(self, cfg: ClassicConfig):
+        self.refuse_ignored(cfg)
         self.cfg = cfg
-        self._target: Any = None
-        self._target_tree: Any = None
-        self.last_result: dict[str, Any] = {}
-        if cfg.backend == "open3d":
-            try:
-                import open3d  # noqa: F401
-            except ImportError as exc:
+        self._import()
+
+    @classmethod
+    def refuse_ignored(cls, cfg: ClassicConfig) -> None:
+        """:class:`EliotError` for the first setting in :attr:`ignores` not at its default."""
+        for setting, reason in cls.ignores.items():
+            value, default = getattr(cfg, setting), ClassicConfig.model_fields[setting].default
+            if value != default:
                 raise EliotError(
-                    "backend 'open3d' needs the open3d package (pip install 'eliot-lo[open3d]'); "
-                    "use backend='small_gicp' otherwise"
-                ) from exc
-        else:
-            try:
-                import small_gicp  # noqa: F401
-            except ImportError as exc:  # pragma: no cover - a baselines extra
-                raise EliotError("the classic baselines need small_gicp (pip install 'eliot-lo[baselines]')") from exc
+                    f"backend '{cls.name}' ignores {setting} ({reason}): leave it at {default!r} "
+                    f"(got {value!r}) or use backend='small_gicp'"
+                )
 
-    def reset(self) -> None:
-        self._target = None
-        self._target_tree = None
-        self.last_result = {}
+    def _import(self) -> None:
+        raise NotImplementedError
 
-    @property
-    def has_target(self) -> bool:
-        return self._target is not None
-
-    def _xyz(self, points: np.ndarray) -> np.ndarray:
-        # (N, 3) float64: small_gicp reads (N, 4) as homogeneous, so intensity must not go in
-        pts = crop_range(points, self.cfg.min_range, self.cfg.max_range)
-        return np.ascontiguousarray(pts[:, :3], dtype=np.float64)
-
-    def _check_size(self, n: int, what: str) -> None:
+    def check_size(self, n: int, what: str) -> None:
         if n < self.cfg.min_voxels:
             raise EliotError(
                 f"scan has {n} points {what}, at least {self.cfg.min_voxels} needed to register it (min_voxels)"
             )
 
-    def _prepare(self, xyz: np.ndarray) -> tuple[Any, Any]:
-        cfg = self.cfg
-        self._check_size(len(xyz), "in range")
-        voxels = f"after {cfg.downsampling_resolution:g} m voxel downsampling"
-        if cfg.backend == "open3d":
-            import open3d as o3d
+    def _voxels(self) -> str:
+        return f"after {self.cfg.downsampling_resolution:g} m voxel downsampling"
 
-            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-            pcd = pcd.voxel_down_sample(cfg.downsampling_resolution)
-            self._check_size(len(pcd.points), voxels)
-            if cfg.registration != "ICP":
-                pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(cfg.num_neighbors))
-            if cfg.registration == "GICP":
-                pcd.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(cfg.num_neighbors))
-            return pcd, None
+    def prepare(self, xyz: np.ndarray) -> tuple[Any, Any]:
+        """``(cloud, tree)`` of ``(N, 3)`` float64 points (``tree`` None where there is none)."""
+        raise NotImplementedError
+
+    def register(self, target: tuple[Any, Any], source: Any, T_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """``(T_target_source, info)`` of a prepared source cloud against a prepared target."""
+        raise NotImplementedError
+
+    def points(self, cloud: Any) -> np.ndarray:
+        """(N, 3) float64 points of a prepared cloud."""
+        raise NotImplementedError
+
+    def nearest_sq_distances(self, target: tuple[Any, Any], y: np.ndarray) -> np.ndarray:
+        """Squared distance from each point of ``y`` to its nearest target point."""
+        from scipy.spatial import cKDTree
+
+        return cKDTree(self.points(target[0])).query(y, k=1, workers=self.cfg.num_threads)[0] ** 2
+
+
+class SmallGicpBackend(_Backend):
+    """small_gicp: ``preprocess_points`` once per scan and the target's KdTree reused
+    (``reuse_target``), or the one-call ``small_gicp.align`` on raw points."""
+
+    name = "small_gicp"
+
+    def _import(self) -> None:
+        try:
+            import small_gicp  # noqa: F401
+        except ImportError as exc:  # pragma: no cover - a baselines extra
+            raise EliotError("the classic baselines need small_gicp (pip install 'eliot-lo[baselines]')") from exc
+
+    def prepare(self, xyz: np.ndarray) -> tuple[Any, Any]:
         import small_gicp
 
+        cfg = self.cfg
         if not cfg.reuse_target:
-            self._check_size(small_gicp.voxelgrid_sampling(xyz, cfg.downsampling_resolution).size(), voxels)
+            self.check_size(small_gicp.voxelgrid_sampling(xyz, cfg.downsampling_resolution).size(), self._voxels())
             return xyz, None
         cloud, tree = small_gicp.preprocess_points(
             xyz,
@@ -203,11 +223,151 @@ class PairRegistration:
             num_neighbors=cfg.num_neighbors,
             num_threads=cfg.num_threads,
         )
-        self._check_size(cloud.size(), voxels)
+        self.check_size(cloud.size(), self._voxels())
         return cloud, tree
 
+    def register(self, target: tuple[Any, Any], source: Any, T_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        import small_gicp
+
+        cfg = self.cfg
+        common = dict(
+            init_T_target_source=T_guess,
+            registration_type=cfg.registration,
+            max_correspondence_distance=cfg.max_correspondence_distance,
+            num_threads=cfg.num_threads,
+            max_iterations=cfg.max_iterations,
+            rotation_epsilon=cfg.rotation_epsilon,
+            translation_epsilon=cfg.translation_epsilon,
+        )
+        target_cloud, target_tree = target
+        if cfg.reuse_target:
+            res = small_gicp.align(target_cloud, source, target_tree, **common)
+        else:
+            res = small_gicp.align(target_cloud, source, downsampling_resolution=cfg.downsampling_resolution, **common)
+        info = {
+            "converged": bool(res.converged),
+            "iterations": int(res.iterations),
+            "num_inliers": int(res.num_inliers),
+            "error": float(res.error),
+            "failed": False,
+        }
+        return np.asarray(res.T_target_source, dtype=np.float64), info
+
+    def points(self, cloud: Any) -> np.ndarray:
+        if isinstance(cloud, np.ndarray):  # reuse_target=False: the raw points
+            return cloud[:, :3]
+        return np.asarray(cloud.points(), dtype=np.float64)[:, :3]
+
+    def nearest_sq_distances(self, target: tuple[Any, Any], y: np.ndarray) -> np.ndarray:
+        tree = target[1]
+        if tree is None:
+            return super().nearest_sq_distances(target, y)
+        _, d2 = tree.batch_knn_search(y, 1, num_threads=self.cfg.num_threads)
+        return np.asarray(d2, dtype=np.float64).reshape(-1)
+
+
+class Open3dBackend(_Backend):
+    """Open3D's ``registration_icp`` (point-to-point / point-to-plane) and
+    ``registration_generalized_icp``; each scan is prepared once (voxel downsampling,
+    normals, covariances) and reused as the next target."""
+
+    name = "open3d"
+    ignores = {
+        "reuse_target": "each scan is prepared once and reused as the target",
+        "num_threads": "Open3D's registration runs on its own OpenMP threads",
+        "rotation_epsilon": "Open3D converges on relative fitness and RMSE (1e-6)",
+        "translation_epsilon": "Open3D converges on relative fitness and RMSE (1e-6)",
+    }
+
+    def _import(self) -> None:
+        try:
+            import open3d  # noqa: F401
+        except ImportError as exc:
+            raise EliotError(
+                "backend 'open3d' needs the open3d package (pip install 'eliot-lo[open3d]'); "
+                "use backend='small_gicp' otherwise"
+            ) from exc
+
+    def prepare(self, xyz: np.ndarray) -> tuple[Any, Any]:
+        import open3d as o3d
+
+        cfg = self.cfg
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+        pcd = pcd.voxel_down_sample(cfg.downsampling_resolution)
+        self.check_size(len(pcd.points), self._voxels())
+        if cfg.registration != "ICP":
+            pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(cfg.num_neighbors))
+        if cfg.registration == "GICP":
+            pcd.estimate_covariances(o3d.geometry.KDTreeSearchParamKNN(cfg.num_neighbors))
+        return pcd, None
+
+    def register(self, target: tuple[Any, Any], source: Any, T_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        import open3d as o3d
+
+        cfg = self.cfg
+        reg = o3d.pipelines.registration
+        criteria = reg.ICPConvergenceCriteria(
+            relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations
+        )
+        if cfg.registration == "GICP":
+            res = reg.registration_generalized_icp(
+                source, target[0], cfg.max_correspondence_distance, T_guess,
+                reg.TransformationEstimationForGeneralizedICP(), criteria,
+            )
+        else:
+            estimation = (
+                reg.TransformationEstimationPointToPoint()
+                if cfg.registration == "ICP"
+                else reg.TransformationEstimationPointToPlane()
+            )
+            res = reg.registration_icp(
+                source, target[0], cfg.max_correspondence_distance, T_guess, estimation, criteria
+            )
+        n = len(np.asarray(res.correspondence_set))
+        info = {"converged": True, "iterations": -1, "num_inliers": n, "error": float(res.inlier_rmse), "failed": False}
+        return np.asarray(res.transformation, dtype=np.float64), info
+
+    def points(self, cloud: Any) -> np.ndarray:
+        return np.asarray(cloud.points, dtype=np.float64)
+
+
+#: the backend class of each ``ClassicConfig.backend``
+BACKENDS: dict[str, type[_Backend]] = {"small_gicp": SmallGicpBackend, "open3d": Open3dBackend}
+
+
+class PairRegistration:
+    """Scan-to-previous-scan registration, one scan at a time (shared by ``gicp`` and the
+    ELiOT + GICP hybrid).
+
+    ``set_target(points)`` stores a scan as the target; ``align(points, T_target_guess)``
+    returns ``T_target_source`` for a new scan and makes it the next target.
+    ``last_result`` holds ``converged``, ``iterations``, ``num_inliers`` and ``error`` of the
+    last alignment. The library behind it is ``backend`` (:data:`BACKENDS`, one class each).
+    """
+
+    def __init__(self, cfg: ClassicConfig):
+        self.cfg = cfg
+        self.backend = BACKENDS[cfg.backend](cfg)
+        self._target: tuple[Any, Any] | None = None  # the prepared target: (cloud, tree)
+        self.last_result: dict[str, Any] = {}
+
+    def reset(self) -> None:
+        self._target = None
+        self.last_result = {}
+
+    @property
+    def has_target(self) -> bool:
+        return self._target is not None
+
+    def _prepare(self, points: np.ndarray) -> tuple[Any, Any]:
+        # (N, 3) float64: small_gicp reads (N, 4) as homogeneous, so intensity must not go in
+        pts = crop_range(points, self.cfg.min_range, self.cfg.max_range)
+        xyz = np.ascontiguousarray(pts[:, :3], dtype=np.float64)
+        self.backend.check_size(len(xyz), "in range")
+        return self.backend.prepare(xyz)
+
     def set_target(self, points: np.ndarray) -> None:
-        self._target, self._target_tree = self._prepare(self._xyz(points))
+        self._target = self._prepare(points)
 
     def align(self, points: np.ndarray, T_target_guess: np.ndarray) -> np.ndarray:
         """``T_target_source`` of ``points`` w.r.t. the stored target; ``points`` becomes the
@@ -221,14 +381,14 @@ class PairRegistration:
         """A scan preprocessed for :meth:`refine` (and, after :meth:`advance`, as the target)."""
         if self._target is None:
             raise EliotError("PairRegistration.align called before set_target")
-        return self._prepare(self._xyz(points))
+        return self._prepare(points)
 
     def refine(self, source: tuple[Any, Any], T_target_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """Register a prepared source from ``T_target_guess`` -> ``(T_target_source, info)``;
         an implausible result (too few inliers, not rigid, beyond ``max_correction``) gives
         the guess back with ``info["failed"]`` True. The target stays as it is."""
         guess = np.asarray(T_target_guess, dtype=np.float64)
-        T, info = self._run(source[0], guess)
+        T, info = self.backend.register(self._target, source[0], guess)
         if not self._plausible(T, guess, info):
             return guess.copy(), dict(info, failed=True)
         T = T.copy()
@@ -237,7 +397,7 @@ class PairRegistration:
 
     def advance(self, source: tuple[Any, Any]) -> None:
         """Make a prepared source the target of the next registration."""
-        self._target, self._target_tree = source
+        self._target = source
 
     def residual(self, source: tuple[Any, Any], T_target_source: np.ndarray) -> float:
         """How well ``T_target_source`` aligns a prepared ``source`` with the target: the mean
@@ -245,25 +405,11 @@ class PairRegistration:
         to the nearest target point and ``tau`` = ``max_correspondence_distance`` (a trimmed
         chamfer distance: each point counts at most tau^2, so overlap and accuracy are
         weighed on one scale, whichever registration produced ``T``)."""
-        src, tgt = self._cloud_points(source[0]), self._cloud_points(self._target)
+        src = self.backend.points(source[0])
         y = src @ T_target_source[:3, :3].T + T_target_source[:3, 3]
         tau2 = float(self.cfg.max_correspondence_distance) ** 2
-        if self._target_tree is not None:  # small_gicp's KdTree of the target
-            _, d2 = self._target_tree.batch_knn_search(y, 1, num_threads=self.cfg.num_threads)
-            d2 = np.asarray(d2, dtype=np.float64).reshape(-1)
-        else:
-            from scipy.spatial import cKDTree
-
-            d2 = cKDTree(tgt).query(y, k=1, workers=self.cfg.num_threads)[0] ** 2
+        d2 = self.backend.nearest_sq_distances(self._target, y)
         return float(np.minimum(d2, tau2).mean())
-
-    def _cloud_points(self, cloud: Any) -> np.ndarray:
-        """(N, 3) float64 points of a prepared cloud (any backend)."""
-        if isinstance(cloud, np.ndarray):
-            return cloud[:, :3]
-        if self.cfg.backend == "open3d":
-            return np.asarray(cloud.points, dtype=np.float64)
-        return np.asarray(cloud.points(), dtype=np.float64)[:, :3]
 
     def _plausible(self, T: np.ndarray, guess: np.ndarray, info: dict[str, Any]) -> bool:
         if info["num_inliers"] < self.cfg.min_inliers or not is_se3(T, atol=1e-4):
@@ -273,62 +419,6 @@ class PairRegistration:
             if np.linalg.norm(correction[:3, 3]) > self.cfg.max_correction:
                 return False
         return True
-
-    def _run(self, source: Any, T_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        cfg = self.cfg
-        if cfg.backend == "open3d":
-            return self._run_open3d(source, T_guess)
-        import small_gicp
-
-        common = dict(
-            init_T_target_source=T_guess,
-            registration_type=cfg.registration,
-            max_correspondence_distance=cfg.max_correspondence_distance,
-            num_threads=cfg.num_threads,
-            max_iterations=cfg.max_iterations,
-            rotation_epsilon=cfg.rotation_epsilon,
-            translation_epsilon=cfg.translation_epsilon,
-        )
-        if cfg.reuse_target:
-            res = small_gicp.align(self._target, source, self._target_tree, **common)
-        else:
-            res = small_gicp.align(
-                self._target, source, downsampling_resolution=cfg.downsampling_resolution, **common
-            )
-        info = {
-            "converged": bool(res.converged),
-            "iterations": int(res.iterations),
-            "num_inliers": int(res.num_inliers),
-            "error": float(res.error),
-            "failed": False,
-        }
-        return np.asarray(res.T_target_source, dtype=np.float64), info
-
-    def _run_open3d(self, source: Any, T_guess: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        import open3d as o3d
-
-        cfg = self.cfg
-        reg = o3d.pipelines.registration
-        criteria = reg.ICPConvergenceCriteria(
-            relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=cfg.max_iterations
-        )
-        if cfg.registration == "GICP":
-            res = reg.registration_generalized_icp(
-                source, self._target, cfg.max_correspondence_distance, T_guess,
-                reg.TransformationEstimationForGeneralizedICP(), criteria,
-            )
-        else:
-            estimation = (
-                reg.TransformationEstimationPointToPoint()
-                if cfg.registration == "ICP"
-                else reg.TransformationEstimationPointToPlane()
-            )
-            res = reg.registration_icp(
-                source, self._target, cfg.max_correspondence_distance, T_guess, estimation, criteria
-            )
-        n = len(np.asarray(res.correspondence_set))
-        info = {"converged": True, "iterations": -1, "num_inliers": n, "error": float(res.inlier_rmse), "failed": False}
-        return np.asarray(res.transformation, dtype=np.float64), info
 
 
 class FrameToFrameICP(FrameToFrameEstimator):
