@@ -11,7 +11,9 @@ with :func:`eliot_lo.odometry.benchmark.run_benchmark`):
 4. ``+plane``: the point-to-plane head over the same correspondences;
 5. ``+refine``: a second correspondence pass (the shipped ``small_flow``);
 6. ``learned weighting``: ``+refine`` with homoscedastic loss weights instead of the fixed
-   ``w_r = 10`` (the loss-balance choice, measured).
+   ``w_r = 10`` (the loss-balance choice, measured);
+7. ``+ground budget``: ``+refine`` with at most 30 % of the point budget from the ground
+   (``input.ground_share``; the structure share of the budget, ``benchmarks/bench_budget.py``).
 
 The constant-motion baselines are printed next to them (benchmarks/bench_eliot_register.py).
 
@@ -37,6 +39,7 @@ ROWS = {
     "+plane": ["model.irfe.refine_radius=null"],
     "+refine": [],
     "learned weighting": ["loss.weighting=learned"],
+    "+ground budget": ["model.input.ground_share=0.3"],
 }
 
 

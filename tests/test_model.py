@@ -397,6 +397,20 @@ def test_prepare_scan(rng):
         prepare_scan(np.zeros(12, np.float32), 10)
 
 
+def test_ground_aware_budget(rng):
+    """ground_share caps the share of points below ground_z; the rest comes from above."""
+    pts = scene_cloud(rng, 4000)  # half of it ground at z = -1.7
+    low = pts[:, 2] < -1.2
+    out = prepare_scan(pts, 1000, seed=0, ground_share=0.2)
+    assert len(np.unique(out, axis=0)) == 1000
+    assert (out[:, 2] < -1.2).sum() == 200  # 800 of the ~2000 points above fill the rest
+    scarce = prepare_scan(np.concatenate([pts[low], pts[~low][:100]]), 1000, seed=0, ground_share=0.2)
+    assert (scarce[:, 2] >= -1.2).sum() == 100  # every point above, ground fills the budget
+    plain = prepare_scan(pts, 1000, seed=0)
+    assert 0.4 < (plain[:, 2] < -1.2).mean() < 0.6  # a uniform draw keeps the cloud's share
+    np.testing.assert_array_equal(plain, prepare_scan(pts, 1000, seed=0, ground_share=None))
+
+
 # --------------------------------------------------------------------------- losses
 
 

@@ -79,6 +79,15 @@ class InputConfig(_Section):
     max_range: float | None = Field(None, gt=0.0, description="drop points farther than this (m)")
     in_features: int = Field(1, ge=0, description=(
         "Point features after x, y, z fed to the set abstraction (1 = intensity)."))
+    ground_share: float | None = Field(None, gt=0.0, le=1.0, description=(
+        "Ground-aware point budget (not in the paper; the learning issue's item 3b): at most "
+        "this share of num_points is drawn from points below ground_z, the rest from the points "
+        "above it (all of them when there are fewer; ground fills any remainder). A random "
+        "budget over a LiDAR scan is mostly the dense near-range ground rings, which look alike "
+        "whatever the motion. None: one uniform draw (the shipped weights)."))
+    ground_z: float = Field(-1.2, description=(
+        "Height (m, sensor frame) below which a point counts as ground for ground_share "
+        "(KITTI's HDL-64 sits 1.73 m above the road)."))
     point_order: Literal["hash", "as_given"] = Field("hash", description=(
         "FPS (start at index 0, as the pointnet2 CUDA op) and ball query (first nsample "
         "points in index order) depend on the order of the points. 'hash': points are first "

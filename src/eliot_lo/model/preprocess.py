@@ -11,7 +11,7 @@ import torch
 
 from eliot_lo.errors import EliotError
 
-__all__ = ["prepare_scan"]
+__all__ = ["budget_options", "prepare_scan"]
 
 
 def prepare_scan(
@@ -22,6 +22,8 @@ def prepare_scan(
     min_range: float | None = None,
     seed: int | None = None,
     generator: np.random.Generator | None = None,
+    ground_share: float | None = None,
+    ground_z: float = -1.2,
 ) -> np.ndarray | torch.Tensor:
     """A scan ``(N, 3 | 4+)`` -> ``(num_points, 4)`` float32 (numpy in, numpy out; torch in,
     torch out on the same device).
@@ -33,7 +35,10 @@ def prepare_scan(
        points keep the scan's own order (for KITTI files: the sensor's beam / azimuth
        order), which ``input.point_order = "as_given"`` relies on: FPS then starts at a
        sensor-fixed place in every scan, so the FPS orders of consecutive scans roughly
-       correspond, as they do in the pointnet2 lineage that feeds raw scans.
+       correspond, as they do in the pointnet2 lineage that feeds raw scans. With
+       ``ground_share`` (``InputConfig.ground_share``) at most that share of the budget comes
+       from points with ``z < ground_z``; the points above fill the rest (all of them when
+       there are fewer, and ground points fill what is left).
 
     A 3-column input gets a zero intensity column; extra columns beyond 4 are dropped.
     The draw uses ``generator``, else ``np.random.default_rng(seed)``. Raises
@@ -68,7 +73,14 @@ def prepare_scan(
         why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"
         raise EliotError(f"empty scan after preprocessing ({len(arr)} points in, {why})")
     rng = generator if generator is not None else np.random.default_rng(seed)
-    if len(idx) >= num_points:
+    if len(idx) >= num_points and ground_share is not None:
+        low = arr[idx, 2] < ground_z
+        ground, above = idx[low], idx[~low]
+        n_above = min(len(above), num_points - min(len(ground), int(round(ground_share * num_points))))
+        pick = [above[rng.choice(len(above), n_above, replace=False)],
+                ground[rng.choice(len(ground), num_points - n_above, replace=False)]]  # fmt: skip
+        idx = np.sort(np.concatenate(pick))
+    elif len(idx) >= num_points:
         idx = idx[np.sort(rng.choice(len(idx), num_points, replace=False))]
     else:
         idx = np.concatenate([idx, idx[rng.integers(0, len(idx), num_points - len(idx))]])
@@ -77,3 +89,8 @@ def prepare_scan(
     if is_torch:
         return torch.from_numpy(out).to(device)
     return out
+
+
+def budget_options(inp) -> dict:
+    """:func:`prepare_scan`'s budget settings from a model's ``InputConfig`` (ground share)."""
+    return {"ground_share": inp.ground_share, "ground_z": inp.ground_z}

@@ -39,10 +39,10 @@ def pair_attention(model: Any, points_p: np.ndarray, points_q: np.ndarray, *, se
     import torch
 
     from eliot_lo.core.geometry import dual_quat_to_matrix
-    from eliot_lo.model.preprocess import prepare_scan
+    from eliot_lo.model.preprocess import budget_options, prepare_scan
 
     cfg = model.config
-    kw = dict(min_range=cfg.input.min_range, max_range=cfg.input.max_range)
+    kw = dict(min_range=cfg.input.min_range, max_range=cfg.input.max_range, **budget_options(cfg.input))
     p = prepare_scan(np.asarray(points_p), cfg.input.num_points, seed=seed, **kw)
     q = prepare_scan(np.asarray(points_q), cfg.input.num_points, seed=seed + 1, **kw)
     device = next(model.parameters()).device

@@ -149,12 +149,13 @@ class EliotPredictor:
 
     def prepare(self, points: np.ndarray) -> np.ndarray:
         """``(num_points, 4)`` float32 network input of a validated scan."""
-        from eliot_lo.model.preprocess import prepare_scan
+        from eliot_lo.model.preprocess import budget_options, prepare_scan
 
         inp = self.model_cfg.input
         seed = self.cfg.seed + self._frame
         self._frame += 1
-        out = prepare_scan(points, self.num_points, seed=seed, min_range=inp.min_range, max_range=inp.max_range)
+        out = prepare_scan(points, self.num_points, seed=seed, min_range=inp.min_range, max_range=inp.max_range,
+                           **budget_options(inp))
         return np.ascontiguousarray(out, dtype=np.float32)
 
     def encode(self, prepared: Sequence[np.ndarray]) -> Any:

@@ -45,7 +45,7 @@ from eliot_lo.core.geometry import matrix_to_dual_quat, relative
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
 from eliot_lo.io.kitti import KittiSequence, read_velodyne_bin, sequence_name
-from eliot_lo.model.preprocess import prepare_scan
+from eliot_lo.model.preprocess import budget_options, prepare_scan
 from eliot_lo.train.augment import PairAugmenter
 from eliot_lo.train.config import ExperimentConfig
 
@@ -281,9 +281,11 @@ class PairDataset(Dataset):
         cache_dir: str | Path | None = None,
         max_pairs_per_sequence: int | None = None,
         substitute: bool = True,
+        budget: dict[str, Any] | None = None,
     ):
         self.sequences = list(sequences)
         self.num_points = int(num_points)
+        self.budget = dict(budget or {})  # prepare_scan's ground_share / ground_z
         self.min_points = int(min_points)
         self.augmenter = augmenter
         self.seed = int(seed)
@@ -343,8 +345,8 @@ class PairDataset(Dataset):
             # one generator per (seed, epoch, pair): the same draws on any worker, rank or resume
             rng = np.random.default_rng((self.seed, epoch, i))
             # the point budget exactly as inference draws it (model.preprocess.prepare_scan)
-            p = prepare_scan(p, self.num_points, generator=rng)
-            q = prepare_scan(q, self.num_points, generator=rng)
+            p = prepare_scan(p, self.num_points, generator=rng, **self.budget)
+            q = prepare_scan(q, self.num_points, generator=rng, **self.budget)
             T = self.label(i)
             if self.augmenter is not None:
                 p, q, T = self.augmenter(p, q, T, rng)
@@ -387,7 +389,9 @@ def build_datasets(cfg: ExperimentConfig, root: str | Path) -> tuple[PairDataset
     val_seqs = open_sequences(root, cfg.data.val_sequences, what="validation")
     pre = ScanPreprocessor.from_config(cfg)
     cache_dir = None if not cfg.data.cache else (cfg.data.cache_dir or default_cache_dir())
-    common = dict(min_points=cfg.data.min_points, seed=cfg.trainer.seed, cache_dir=cache_dir)
+    inp = cfg.model.input
+    common = dict(min_points=cfg.data.min_points, seed=cfg.trainer.seed, cache_dir=cache_dir,
+                  budget=budget_options(inp))
     train = PairDataset(
         train_seqs, cfg.num_points, pre, frame_skips=cfg.data.frame_skips,
         augmenter=PairAugmenter(cfg.augment) if cfg.augment.enabled else None,
