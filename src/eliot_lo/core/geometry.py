@@ -28,6 +28,7 @@ __all__ = [
     "accumulate",
     "relative_motions",
     "transform_points",
+    "range_mask",
     "rotation_angle",
     "orthonormalize",
     "is_se3",
@@ -123,6 +124,28 @@ def transform_points(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
     xyz = points_b[:, :3].astype(np.float64)
     out[:, :3] = xyz @ T_a_b[:3, :3].T + T_a_b[:3, 3]
     return out
+
+
+def range_mask(
+    xyz: np.ndarray, min_range: float | None = None, max_range: float | None = None, *, squared: bool = False
+) -> np.ndarray:
+    """The range crop, the one in eliot-lo: ``(N,)`` bool, True where ``min_range <= |xyz| <=
+    max_range`` (bounds included; ``None``: no such bound; a NaN range is dropped by a bound).
+
+    ``squared=False`` compares ``np.linalg.norm(xyz, axis=1)`` (in ``xyz``'s dtype) with the
+    bounds (the training cache's :class:`~eliot_lo.train.data.ScanPreprocessor` and the
+    classic baselines' :func:`~eliot_lo.odometry.classic.crop_range`); ``squared=True`` the
+    squared norm (``einsum``, no square root) with the squared bounds
+    (:func:`~eliot_lo.model.preprocess.prepare_scan`, once per streamed frame). Both keep
+    the same points except within float rounding of a bound; each caller keeps its own form
+    so that its results stay bit-identical to what they were."""
+    r = np.einsum("ij,ij->i", xyz, xyz) if squared else np.linalg.norm(xyz, axis=1)
+    keep = np.ones(len(r), dtype=bool)
+    if min_range is not None:
+        keep &= r >= (min_range * min_range if squared else min_range)
+    if max_range is not None:
+        keep &= r <= (max_range * max_range if squared else max_range)
+    return keep
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:

@@ -28,14 +28,13 @@ Choices the paper leaves open are settings, documented on the field:
 
 from __future__ import annotations
 
-from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from eliot_lo.errors import EliotError
+from eliot_lo.io.config import deep_merge, load_tree, locate, preset_names
 
 __all__ = [
     "InputConfig",
@@ -50,14 +49,9 @@ __all__ = [
     "PRESETS",
 ]
 
+PRESET_DIR = Path(__file__).with_name("presets")
 # Every YAML file in eliot_lo/model/presets is a preset, named by its stem.
-PRESETS = tuple(
-    sorted(
-        f.name.removesuffix(".yaml")
-        for f in resources.files("eliot_lo.model").joinpath("presets").iterdir()
-        if f.name.endswith(".yaml")
-    )
-)
+PRESETS = preset_names(PRESET_DIR)
 
 Norm = Literal["bn", "ln", "none"]
 Activation = Literal["relu", "gelu"]
@@ -319,43 +313,27 @@ def list_presets() -> list[str]:
     return list(PRESETS)
 
 
-def _preset_text(name: str) -> str:
-    return resources.files("eliot_lo.model").joinpath("presets", f"{name}.yaml").read_text()
-
-
 def load_model_config(name_or_path: str | Path | ModelConfig, **overrides) -> ModelConfig:
     """A preset name (``kitti``, ``tiny``), a YAML file, or a config; ``overrides`` are top-level
     sections / fields merged on top (``load_model_config("tiny", input={"num_points": 512})``).
+    A file (a preset too) may start from another with ``extends: NAME_OR_PATH``
+    (:func:`eliot_lo.io.config.load_tree`).
 
     Raises :class:`EliotError` naming the file (and line) for unreadable YAML or bad values.
     """
     path: Path | None = None
     if isinstance(name_or_path, ModelConfig):
         data = name_or_path.model_dump()
-    elif str(name_or_path) in PRESETS:
-        data = yaml.safe_load(_preset_text(str(name_or_path)))
     else:
-        path = Path(name_or_path)
-        if not path.is_file():
+        file = locate(name_or_path, PRESET_DIR)
+        if not file.is_file():
             raise EliotError(
                 f"no model preset or file named {str(name_or_path)!r} "
                 f"(presets: {', '.join(PRESETS)})"
             )
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.MarkedYAMLError as exc:
-            line = exc.problem_mark.line + 1 if exc.problem_mark is not None else None
-            raise EliotError(f"invalid YAML: {exc.problem}", path=path, line=line) from None
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise EliotError(f"cannot read model config: {exc}", path=path) from None
-    data = {} if data is None else data
-    if not isinstance(data, dict):
-        raise EliotError("a model config must be a mapping of settings", path=path)
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(data.get(key), dict):
-            data[key] = {**data[key], **value}
-        else:
-            data[key] = value
+        data = load_tree(file, "model config", PRESET_DIR)
+        path = None if str(name_or_path) in PRESETS else file  # a preset's errors are the caller's
+    data = deep_merge(data, overrides)
     try:
         return ModelConfig.model_validate(data)
     except ValidationError as exc:

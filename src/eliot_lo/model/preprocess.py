@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from eliot_lo.core.geometry import range_mask
 from eliot_lo.errors import EliotError
 
 __all__ = ["budget_options", "prepare_scan"]
@@ -62,12 +63,7 @@ def prepare_scan(
     keep = np.ones(len(arr), dtype=bool) if finite.all() else finite.all(axis=1)
     n_finite = int(keep.sum())
     if min_range is not None or max_range is not None:
-        xyz = arr[:, :3].astype(np.float32, copy=False)
-        r2 = np.einsum("ij,ij->i", xyz, xyz)
-        if min_range is not None:
-            keep &= r2 >= min_range * min_range
-        if max_range is not None:
-            keep &= r2 <= max_range * max_range
+        keep &= range_mask(arr[:, :3].astype(np.float32, copy=False), min_range, max_range, squared=True)
     idx = np.flatnonzero(keep)
     if len(idx) == 0:
         why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"

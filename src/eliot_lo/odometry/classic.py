@@ -76,7 +76,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from eliot_lo.core.geometry import inverse, is_se3, orthonormalize
+from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, range_mask
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator, FrameToFrameEstimator
 
@@ -128,14 +128,11 @@ class ClassicConfig(BaseModel):
 
 
 def crop_range(points: np.ndarray, min_range: float = 0.0, max_range: float | None = None) -> np.ndarray:
-    """Keep the points whose distance to the sensor lies in ``[min_range, max_range]``."""
+    """Keep the points whose distance to the sensor lies in ``[min_range, max_range]``
+    (:func:`~eliot_lo.core.geometry.range_mask`); no bound: ``points`` itself."""
     if min_range <= 0 and max_range is None:
         return points
-    r = np.linalg.norm(points[:, :3], axis=1)
-    keep = r >= min_range
-    if max_range is not None:
-        keep &= r <= max_range
-    return points[keep]
+    return points[range_mask(points[:, :3], min_range, max_range)]
 
 
 class _Backend:

@@ -139,27 +139,17 @@ def with_weights(method: str, options: Mapping[str, Any], weights: Any = None) -
 
 
 def load_method_options(path) -> dict[str, Any]:
-    """Read a YAML / JSON file of method settings (a mapping) -> ``dict``.
+    """Read a YAML / JSON file of method settings (a mapping) -> ``dict``; it may start from
+    another file with ``extends: PATH`` (:func:`eliot_lo.io.config.load_tree`).
 
     For ``eliot odometry`` the mapping holds the settings of the chosen method; for
     ``eliot benchmark`` it maps method names to their settings.
     """
     from pathlib import Path
 
-    import yaml
+    from eliot_lo.io.config import load_tree
 
     path = Path(path)
     if not path.is_file():
         raise EliotError("config file not found", path=path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))  # JSON is YAML
-    except yaml.MarkedYAMLError as exc:
-        line = exc.problem_mark.line + 1 if exc.problem_mark is not None else None
-        raise EliotError(f"invalid YAML: {exc.problem}", path=path, line=line) from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise EliotError(f"cannot read config: {exc}", path=path) from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise EliotError("a method config must be a mapping of settings", path=path)
-    return data
+    return load_tree(path, "method config")

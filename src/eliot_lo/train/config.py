@@ -29,6 +29,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from eliot_lo.errors import EliotError
+from eliot_lo.io.config import deep_merge, load_tree, locate, preset_names
 from eliot_lo.model.config import ModelConfig, load_model_config
 
 __all__ = [
@@ -47,7 +48,7 @@ __all__ = [
 
 PRESET_DIR = Path(__file__).with_name("presets")
 # Every YAML file in eliot_lo/train/presets is a preset, named by its stem.
-PRESETS = tuple(sorted(f.stem for f in PRESET_DIR.glob("*.yaml")))
+PRESETS = preset_names(PRESET_DIR)
 
 
 class _Section(BaseModel):
@@ -264,16 +265,17 @@ class ExperimentConfig(_Section):
 
     @property
     def num_points(self) -> int:
-        """Points per cloud: ``data.num_points`` or the model's ``input.num_points``."""
-        return int(self.data.num_points or self.model.input.num_points)
+        """Points per cloud: ``data.num_points`` or the model's ``input.num_points`` (resolved
+        by :func:`fold_data_into_model_input`, the one place)."""
+        return int(self.inference_model_config().input.num_points)
 
     @property
     def range_limits(self) -> tuple[float, float | None]:
         """``(min_range, max_range)`` of the crop: the data section's, else the model's
-        ``input`` section's (what inference uses), else no crop."""
-        lo = self.data.min_range if self.data.min_range is not None else self.model.input.min_range
-        hi = self.data.max_range if self.data.max_range is not None else self.model.input.max_range
-        return float(lo or 0.0), (None if hi is None else float(hi))
+        ``input`` section's (what inference uses; :func:`fold_data_into_model_input`), else
+        no crop."""
+        inp = self.inference_model_config().input
+        return float(inp.min_range or 0.0), (None if inp.max_range is None else float(inp.max_range))
 
     def inference_model_config(self) -> ModelConfig:
         """``model`` with the data section's point budget and range limits folded into
@@ -312,56 +314,23 @@ def fold_data_into_model_input(model: ModelConfig, data: DataConfig) -> ModelCon
 
 
 def _deep_merge(base: dict, update: dict) -> dict:
-    out = copy.deepcopy(base)
-    for key, value in update.items():
-        old = out.get(key)
-        if key == "model" and isinstance(old, str) and isinstance(value, dict) and "preset" not in value:
-            old = {"preset": old}  # ``model: tiny`` extended by ``model: {field: ...}``
-        if isinstance(value, dict) and isinstance(old, dict) and "preset" not in value:
-            out[key] = _deep_merge(old, value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
+    """:func:`eliot_lo.io.config.deep_merge` where a ``model`` mapping naming a ``preset``
+    starts over from it, and ``model: tiny`` extended by ``model: {field: ...}`` is
+    ``{preset: tiny, field: ...}``."""
+    old, new = base.get("model"), update.get("model")
+    if isinstance(old, str) and isinstance(new, dict) and "preset" not in new:
+        base = {**base, "model": {"preset": old}}
+    return deep_merge(base, update, restart="preset")
 
 
-def _read_yaml(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise EliotError(f"cannot read config: {exc.strerror}", path=path) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        line = None if mark is None else mark.line + 1
-        raise EliotError(f"invalid YAML: {getattr(exc, 'problem', exc)}", path=path, line=line) from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise EliotError("a training config must be a YAML mapping", path=path)
-    return data
-
-
-def _resolve_raw(name_or_path: str | Path, _seen: tuple[Path, ...] = ()) -> tuple[dict, Path]:
-    name = str(name_or_path)
-    path = PRESET_DIR / f"{name}.yaml" if name in PRESETS else Path(name).expanduser()
+def _resolve_raw(name_or_path: str | Path) -> tuple[dict, Path]:
+    path = locate(name_or_path, PRESET_DIR)
     if not path.is_file():
         raise EliotError(
             f"training config not found (presets: {', '.join(PRESETS)})", path=path
         )
     path = path.resolve()
-    if path in _seen:
-        raise EliotError("circular 'extends' in training configs", path=path)
-    raw = _read_yaml(path)
-    parent = raw.pop("extends", None)
-    if parent is not None:
-        parent_path = Path(str(parent))
-        if str(parent) not in PRESETS and not parent_path.is_absolute():
-            parent_path = path.parent / parent_path
-        if str(parent) not in PRESETS and not parent_path.is_file():  # the mistake is in this file
-            raise EliotError(f"extends: {str(parent)!r}: training config not found ({parent_path}; "
-                             f"presets: {', '.join(PRESETS)})", path=path)
-        base, _ = _resolve_raw(str(parent) if str(parent) in PRESETS else parent_path, _seen + (path,))
-        raw = _deep_merge(base, raw)
-    return raw, path
+    return load_tree(path, "training config", PRESET_DIR, _deep_merge), path
 
 
 def apply_overrides(raw: dict, overrides: list[str] | tuple[str, ...]) -> dict:

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from eliot_lo.core.geometry import matrix_to_dual_quat, relative
+from eliot_lo.core.geometry import matrix_to_dual_quat, range_mask, relative
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
 from eliot_lo.io.kitti import KittiSequence, read_velodyne_bin, sequence_name
@@ -157,11 +157,7 @@ class ScanPreprocessor:
     def __call__(self, points: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, dtype=np.float32)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
-        r = np.linalg.norm(pts[:, :3], axis=1)
-        keep = r >= self.min_range
-        if self.max_range is not None:
-            keep &= r <= self.max_range
-        pts = pts[keep]
+        pts = pts[range_mask(pts[:, :3], self.min_range, self.max_range)]
         if self.subsample == "voxel" and len(pts):
             # first point of every voxel (in scan order): intensities stay measured values
             keys = np.floor(pts[:, :3] / self.voxel_size).astype(np.int64)
