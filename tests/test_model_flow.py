@@ -70,18 +70,16 @@ def test_flow_cached_sequential_path_equals_uncached(flow_model, rng):
 def test_chunked_inference_equals_one_pass(flow_model, rng, monkeypatch):
     """Inference groups centres and flow keypoints a chunk at a time (for the cache):
     the result must be exactly that of one pass over all of them, as training computes it."""
-    import eliot_lo.model.pointnet2 as pn
-
     p, q, _, _ = rigid_pairs(rng, 2, 512)
     model = flow_model.eval()
     flows = [m for m in model.modules() if type(m).__name__ == "FlowEmbedding"]
-    assert len(flows) == 2 and all(m.chunk > 0 for m in flows)
+    assert len(flows) == 2 and all(m.chunk > 0 for m in flows) and model.sa.pool_chunk > 0
     with torch.no_grad():
-        monkeypatch.setattr(pn, "POOL_CHUNK", 10**9)
+        monkeypatch.setattr(model.sa, "pool_chunk", 0)
         for m in flows:
             monkeypatch.setattr(m, "chunk", 0)
         one = model(p, q)
-        monkeypatch.setattr(pn, "POOL_CHUNK", 40)  # 64 keypoints + 256 candidates: 8 chunks
+        monkeypatch.setattr(model.sa, "pool_chunk", 40)  # 64 keypoints + 256 candidates: 8 chunks
         for m in flows:
             monkeypatch.setattr(m, "chunk", 24)  # 64 keypoints: chunks of 24, 24, 16
         chunked = model(p, q)

@@ -47,7 +47,7 @@ import torch
 from torch import Tensor, nn
 
 from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix
-from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query
+from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
 
 __all__ = [
     "FlowEmbedding",
@@ -105,8 +105,7 @@ class FlowEmbedding(nn.Module):
         idx = ball_query_multi(q_points, p, [self.radius], [self.k], self.backend)[0]
         idx = idx.to(p.device)
         offset = gather_points(q_points, idx) - p[:, :, None, :]  # B x M x K x 3
-        d2 = (offset[..., 0] * offset[..., 0] + offset[..., 1] * offset[..., 1]) + offset[..., 2] * offset[..., 2]
-        inside = d2 < self.radius * self.radius  # as squared_distance(q_j, p_i)
+        inside = squared_norm(offset) < self.radius * self.radius  # = squared_distance(q_j, p_i)
         first = torch.zeros_like(inside)
         first[..., 0] = True
         not_pad = (idx != idx[..., :1]) | first  # the ball query pads with its first hit

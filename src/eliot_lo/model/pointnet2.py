@@ -108,6 +108,8 @@ class SetAbstractionMSG(nn.Module):
         self.fps = fps
         self.mlps = nn.ModuleList(PointwiseMLP([3 + in_features, *m]) for m in mlps)
         self.out_dim = sum(m[-1] for m in mlps)
+        #: centres grouped at a time without autograd (0: all at once); see :meth:`_pool`
+        self.pool_chunk = POOL_CHUNK
 
     def sample(self, xyz: Tensor) -> Tensor:
         """Keypoint indices ``[B, n_key]`` by the configured sampler (``set_abstraction.fps``)."""
@@ -161,16 +163,16 @@ class SetAbstractionMSG(nn.Module):
     ) -> Tensor:
         """Grouped offsets (+ features) -> shared MLP -> max over neighbours, per scale.
 
-        Without autograd the centres are taken :data:`POOL_CHUNK` at a time (each centre's
+        Without autograd the centres are taken :attr:`pool_chunk` at a time (each centre's
         feature depends on its own group only; the same values, exactly): the grouped
         ``[chunk, K, C]`` tensors then stay in cache, 2-3x faster than one pass over all
         the candidate centres of ``irfe.mode = "knn"`` on a 2-core CPU.
         """
-        M = new_xyz.shape[1]
-        if not torch.is_grad_enabled() and M > POOL_CHUNK:
+        M, c = new_xyz.shape[1], self.pool_chunk
+        if not torch.is_grad_enabled() and 0 < c < M:
             return torch.cat([
-                self._pool(xyz, features, new_xyz[:, a:a + POOL_CHUNK], [g[:, a:a + POOL_CHUNK] for g in groups])
-                for a in range(0, M, POOL_CHUNK)
+                self._pool(xyz, features, new_xyz[:, a:a + c], [g[:, a:a + c] for g in groups])
+                for a in range(0, M, c)
             ], dim=1)  # fmt: skip
         outs = []
         for idx, radius, mlp in zip(groups, self.radii, self.mlps):

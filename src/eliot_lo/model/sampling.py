@@ -58,6 +58,7 @@ from torch import Tensor
 
 __all__ = [
     "squared_distance",
+    "squared_norm",
     "fps_reference",
     "farthest_point_sample",
     "bucket_fps",
@@ -82,7 +83,11 @@ except ImportError:  # pragma: no cover - exercised only without the extra
 
 def squared_distance(a: Tensor, b: Tensor) -> Tensor:
     """``|a - b|^2`` over the last axis (size 3) as ``(dx*dx + dy*dy) + dz*dz`` (broadcasts)."""
-    d = a - b
+    return squared_norm(a - b)
+
+
+def squared_norm(d: Tensor) -> Tensor:
+    """``|d|^2`` over the last axis (size 3) in :func:`squared_distance`'s exact expression."""
     return (d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]) + d[..., 2] * d[..., 2]
 
 

@@ -76,7 +76,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, range_mask
+from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, range_mask, transform_points
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator, FrameToFrameEstimator
 
@@ -402,8 +402,7 @@ class PairRegistration:
         to the nearest target point and ``tau`` = ``max_correspondence_distance`` (a trimmed
         chamfer distance: each point counts at most tau^2, so overlap and accuracy are
         weighed on one scale, whichever registration produced ``T``)."""
-        src = self.backend.points(source[0])
-        y = src @ T_target_source[:3, :3].T + T_target_source[:3, 3]
+        y = transform_points(T_target_source, self.backend.points(source[0]))
         tau2 = float(self.cfg.max_correspondence_distance) ** 2
         d2 = self.backend.nearest_sq_distances(self._target, y)
         return float(np.minimum(d2, tau2).mean())
