@@ -17,6 +17,7 @@ from eliot_lo.core.geometry import (
     transform_points,
 )
 from eliot_lo.errors import EliotError
+from eliot_lo.io.dataset import open_sequences
 from eliot_lo.train.augment import PairAugmenter, perturb_p, perturb_q, point_noise, random_rigid_motion, yaw_pair
 from eliot_lo.train.config import AugmentConfig, OptimConfig, load_experiment_config
 from eliot_lo.train.data import (
@@ -28,7 +29,6 @@ from eliot_lo.train.data import (
     ShardSampler,
     build_datasets,
     collate_pairs,
-    open_sequences,
 )
 from eliot_lo.train.module import lr_factor
 
@@ -146,7 +146,7 @@ def test_augmenter_consistent_and_seeded(rng):
 
 def test_pair_labels_and_skips(root, tmp_path):
     seqs = open_sequences(root, ["00"])
-    poses = seqs[0].T_world_lidar
+    poses = seqs[0].gt_poses
     ds = PairDataset(seqs, 256, frame_skips=(1, 3), cache_dir=tmp_path / "c")
     assert len(ds) == 11 + 9
     item = ds[0]
@@ -159,8 +159,8 @@ def test_pair_labels_and_skips(root, tmp_path):
     # so with the right label many land exactly on a point of P, with a wrong one none do
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(ds.cache.load(seqs[0].scan_paths[kp])[:, :3])
-    q = ds.cache.load(seqs[0].scan_paths[kq])
+    tree = cKDTree(ds.cache.load(seqs[0], kp)[:, :3])
+    q = ds.cache.load(seqs[0], kq)
     hit = lambda T: np.mean(tree.query(transform_points(T, q)[:, :3])[0] < 1e-3)  # noqa: E731
     assert hit(ds.label(0)) > 0.03  # ~1500 of the ~25k world points in range per scan
     assert hit(inverse(ds.label(0))) < 0.003 and hit(ds.label(0) @ make_se3(t=[0.2, 0, 0])) < 0.003
@@ -195,16 +195,17 @@ def test_preprocessing_crop_and_subsampling():
 
 
 def test_cache_keyed_by_file_and_settings(root, tmp_path):
-    path = open_sequences(root, ["00"])[0].scan_paths[0]
+    seq = open_sequences(root, ["00"])[0]
+    path = seq.scan_path(0)
     a = ScanCache(ScanPreprocessor(max_range=10.0), tmp_path / "c")
     b = ScanCache(ScanPreprocessor(max_range=20.0), tmp_path / "c")
     entry = a.entry(path)
     assert entry != b.entry(path)
-    first = a.load(path)
+    first = a.load(seq, 0)
     assert entry.is_file()
     np.testing.assert_array_equal(np.load(entry), first)
     np.save(entry, first[:5])  # a hit reads the cache, not the scan
-    assert len(a.load(path)) == 5
+    assert len(a.load(seq, 0)) == 5
     copy = tmp_path / "copy.bin"
     copy.write_bytes(path.read_bytes())
     e1 = a.entry(copy)
@@ -290,27 +291,29 @@ def test_extends_of_a_missing_config_names_the_extending_file(tmp_path):
 
 
 def test_damaged_cache_entries_are_misses(root, tmp_path, caplog):
-    path = open_sequences(root, ["00"])[0].scan_paths[0]
+    seq = open_sequences(root, ["00"])[0]
+    path = seq.scan_path(0)
     cache = ScanCache(ScanPreprocessor(), tmp_path / "c")
-    good = cache.load(path)
+    good = cache.load(seq, 0)
     entry = cache.entry(path)
     for damage in (b"", entry.read_bytes()[:100]):  # empty, truncated (EOFError / ValueError)
         entry.write_bytes(damage)
         with caplog.at_level(logging.WARNING, logger="eliot_lo.train"):
-            np.testing.assert_array_equal(cache.load(path), good)
+            np.testing.assert_array_equal(cache.load(seq, 0), good)
         np.testing.assert_array_equal(np.load(entry), good)  # rewritten
     np.save(entry, good[:, :3].astype(np.float64))  # wrong shape and dtype
-    np.testing.assert_array_equal(cache.load(path), good)
+    np.testing.assert_array_equal(cache.load(seq, 0), good)
     assert "damaged cache entry" in caplog.text and "not (M, 4) float32" in caplog.text
 
 
 def test_cache_write_failure_keeps_the_scan(root, tmp_path, caplog):
-    path = open_sequences(root, ["00"])[0].scan_paths[0]
+    seq = open_sequences(root, ["00"])[0]
+    path = seq.scan_path(0)
     blocker = tmp_path / "cache_is_a_file"
     blocker.write_text("")
     cache = ScanCache(ScanPreprocessor(), blocker)  # every write fails (as on a full disk)
     with caplog.at_level(logging.WARNING, logger="eliot_lo.train"):
-        a, b = cache.load(path), cache.load(path)
+        a, b = cache.load(seq, 0), cache.load(seq, 0)
     np.testing.assert_array_equal(a, ScanPreprocessor()(np.fromfile(path, np.float32).reshape(-1, 4)))
     np.testing.assert_array_equal(a, b)
     assert caplog.text.count("cannot write the scan cache") == 1  # warned once
@@ -321,7 +324,7 @@ def test_cache_write_failure_keeps_the_scan(root, tmp_path, caplog):
 def test_cache_key_includes_ctime(root, tmp_path, monkeypatch):
     import os
 
-    path = open_sequences(root, ["00"])[0].scan_paths[0]
+    path = open_sequences(root, ["00"])[0].scan_path(0)
     cache = ScanCache(ScanPreprocessor(), tmp_path / "c")
     k1 = cache.key(path)
     st = os.stat(path)

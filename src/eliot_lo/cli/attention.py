@@ -27,43 +27,35 @@ def attention(
     """Render ELiOT's decoder attention for a pair of scans as a PNG (top view)."""
     from eliot_lo.cli._paths import check_output_file
     from eliot_lo.errors import EliotError
+    from eliot_lo.io.dataset import location, open_dataset
     from eliot_lo.model.preprocess import prepare_scan
     from eliot_lo.model.serialization import load_weights
     from eliot_lo.odometry.attention import render_attention
     from eliot_lo.odometry.learned import EliotPredictor
-    from eliot_lo.odometry.pipeline import open_dataset
 
     check_output_file(out, "--out")
-    dataset = open_dataset(data, sequence=sequence, topic=topic)
-    n = len(dataset)
-    if not 0 <= frame < n - 1:
-        raise EliotError(f"--frame must be in 0..{n - 2} (the pair K, K+1 of {n} scans), got {frame}")
     if not Path(weights).is_file():
         raise EliotError("weights not found", path=weights)
-    model = load_weights(weights, map_location=EliotPredictor._device(device))
-    seq = getattr(dataset, "sequence_id", "")
-    cfg = model.config.input
-    scans = []
-    for k in (frame, frame + 1):
-        scan = dataset[k]
-        try:  # the model's own preprocessing, here only to name the scan it rejects
-            prepare_scan(scan, 1, min_range=cfg.min_range, max_range=cfg.max_range)
-        except EliotError as exc:
-            raise EliotError(f"scan {k}: {exc.reason}", path=_scan_path(dataset, data, k)) from None
-        scans.append(scan)
+    with open_dataset(data, sequence=sequence, topic=topic) as dataset:
+        n = len(dataset)
+        if not 0 <= frame < n - 1:
+            raise EliotError(f"--frame must be in 0..{n - 2} (the pair K, K+1 of {n} scans), got {frame}")
+        model = load_weights(weights, map_location=EliotPredictor._device(device))
+        seq = dataset.sequence_id
+        cfg = model.config.input
+        scans = []
+        for k in (frame, frame + 1):
+            scan = dataset[k]
+            try:  # the model's own preprocessing, here only to name the scan it rejects
+                prepare_scan(scan, 1, min_range=cfg.min_range, max_range=cfg.max_range)
+            except EliotError as exc:
+                raise EliotError(f"scan {k}: {exc.reason}", path=location(dataset, k)) from None
+            scans.append(scan)
     _, res = render_attention(
         model, scans[0], scans[1], out, query=query, seed=seed,
         title=f"ELiOT flow attention: {seq} scans {frame} -> {frame + 1} ({Path(weights).name})",
     )
     A = res["attention"]
     print(f"attention {A.shape[0]} queries x {A.shape[1]} keys, query {int(res['query'])}; wrote {out}")
-    close = getattr(dataset, "close", None)
-    if close is not None:
-        close()
     return 0
 
-
-def _scan_path(dataset, data: Path, k: int) -> Path:
-    """The file of scan ``k`` (KITTI sequence, scan folder), else the dataset itself (bag)."""
-    scan_path = getattr(dataset, "scan_path", None)
-    return Path(scan_path(k)) if scan_path is not None else Path(data)

@@ -48,7 +48,8 @@ def odometry(
     from eliot_lo.cli._options import frame_range, method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
-    from eliot_lo.odometry.pipeline import OdometryPipeline, open_dataset
+    from eliot_lo.io.dataset import open_dataset
+    from eliot_lo.odometry.pipeline import OdometryPipeline
     from eliot_lo.odometry.registry import (
         LEARNED_METHODS,
         METHOD_TABLE,
@@ -87,9 +88,7 @@ def odometry(
             )
             res = pipe.run()
     finally:
-        close = getattr(dataset, "close", None)
-        if close is not None:
-            close()
+        dataset.close()
     out_console = Console(soft_wrap=True)  # one summary line, also in a pipe or a log file
     line = f"{estimator.name}: {len(res.poses)} frames, {res.ms_per_frame:.1f} ms/frame ({res.hz:.1f} Hz)"
     if res.skipped.any():

@@ -25,7 +25,7 @@ destination folder and ``os.replace`` s it, so a reader never sees a half-writte
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -35,6 +35,7 @@ import numpy as np
 from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text
+from eliot_lo.io.dataset import ScanDataset
 from eliot_lo.io.text import check_poses, format_rows, parse_key_values, read_table, read_text, require_file, to_4x4
 
 __all__ = [
@@ -307,7 +308,7 @@ def list_sequences(root: str | Path) -> list[str]:
     return sorted(p.name for p in seq_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
-class KittiSequence:
+class KittiSequence(ScanDataset):
     """One KITTI odometry sequence: ``ROOT/sequences/XX`` plus ``ROOT/poses/XX.txt``.
 
     * ``len(seq)``: number of scans (``velodyne/*.bin``, sorted by name).
@@ -317,10 +318,12 @@ class KittiSequence:
     * ``seq.gt_poses``: ``(len, 4, 4)`` ``T_world_lidar`` (``inv(Tr) P Tr``), or ``None``
       when ``ROOT/poses/XX.txt`` does not exist (the test sequences 11-21).
     * ``seq.calib``: :class:`KittiCalib` from ``calib.txt``, or ``None`` when absent (then
-      ground-truth poses cannot be converted and :attr:`gt_poses` raises).
+      ground-truth poses cannot be converted and :attr:`gt_poses` raises);
+      ``seq.T_cam0_lidar`` is its ``Tr``, the map to the devkit's camera frame.
+    * ``seq.scan_path(i)``: the ``.bin`` file of scan ``i``.
 
-    This is the duck-typed dataset contract of the odometry pipeline (``len``, indexing,
-    ``timestamps``, ``gt_poses``).
+    A :class:`~eliot_lo.io.dataset.ScanDataset` (the dataset contract of
+    :mod:`eliot_lo.io.dataset`).
     """
 
     def __init__(
@@ -352,10 +355,6 @@ class KittiSequence:
 
     def __getitem__(self, index: int) -> np.ndarray:
         return read_velodyne_bin(self.scan_path(index), mmap=self.mmap)
-
-    def __iter__(self) -> Iterator[np.ndarray]:
-        for i in range(len(self)):
-            yield self[i]
 
     def scan_path(self, index: int) -> Path:
         """Path of scan ``index`` (negative indices count from the end)."""

@@ -34,6 +34,7 @@ from typing import Any, Literal
 import numpy as np
 
 from eliot_lo.errors import EliotError
+from eliot_lo.io.dataset import ScanDataset
 from eliot_lo.io.scans import structured_to_xyzi
 
 __all__ = ["POINTCLOUD2", "RosbagDataset", "pointcloud2_to_xyzi", "write_pointcloud2_bag"]
@@ -152,15 +153,14 @@ def _stamp_seconds(msg: Any) -> float | None:
     return sec + nsec * 1e-9
 
 
-class RosbagDataset:
-    """The PointCloud2 messages of one topic of a ROS 1 / ROS 2 bag, as an odometry dataset.
+class RosbagDataset(ScanDataset):
+    """The PointCloud2 messages of one topic of a ROS 1 / ROS 2 bag, as an odometry dataset
+    (a :class:`~eliot_lo.io.dataset.ScanDataset`: no ground truth, no calibration, and no
+    per-scan file, so messages name the bag).
 
     ``RosbagDataset(path, topic=None)``. Iteration streams the bag once; ``bag[i]`` seeks by
     the message's receive time. Use as a context manager or call :meth:`close`.
     """
-
-    gt_poses = None
-    calib = None
 
     def __init__(self, path: str | Path, topic: str | None = None, *, intensity_scale: float = 1.0):
         try:
@@ -247,12 +247,6 @@ class RosbagDataset:
             except Exception:  # pragma: no cover - closing a half-open reader
                 pass
             self._reader = None
-
-    def __enter__(self) -> RosbagDataset:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def __del__(self) -> None:  # pragma: no cover - best effort
         self.close()

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import re
 import warnings
-from collections.abc import Iterator
 from functools import cached_property
 from pathlib import Path
 from typing import Literal
@@ -41,6 +40,7 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
+from eliot_lo.io.dataset import ScanDataset
 from eliot_lo.io.kitti import read_times, read_velodyne_bin
 
 __all__ = [
@@ -327,15 +327,14 @@ def _natural_key(p: Path) -> tuple:
     return (1, 0.0, tuple(int(s) if s.isdigit() else s for s in parts))
 
 
-class ScanFolder:
-    """Every ``.bin`` / ``.pcd`` / ``.ply`` file of a folder as an odometry dataset.
+class ScanFolder(ScanDataset):
+    """Every ``.bin`` / ``.pcd`` / ``.ply`` file of a folder as an odometry dataset (a
+    :class:`~eliot_lo.io.dataset.ScanDataset`).
 
     ``ScanFolder(path, timestamps="auto", rate_hz=10.0, intensity_scale=1.0)``; one format per
-    folder is expected but mixing is allowed. ``gt_poses`` is ``None``.
+    folder is expected but mixing is allowed. No ground truth or calibration
+    (``gt_poses`` and ``T_cam0_lidar`` are ``None``); ``scan_path(i)`` is scan ``i``'s file.
     """
-
-    gt_poses = None
-    calib = None
 
     def __init__(
         self,
@@ -369,10 +368,6 @@ class ScanFolder:
 
     def __getitem__(self, index: int) -> np.ndarray:
         return read_scan(self.files[index], intensity_scale=self.intensity_scale)
-
-    def __iter__(self) -> Iterator[np.ndarray]:
-        for i in range(len(self)):
-            yield self[i]
 
     def scan_path(self, index: int) -> Path:
         return self.files[index]

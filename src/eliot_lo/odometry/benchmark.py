@@ -145,7 +145,8 @@ def run_benchmark(
     named twice (``7,07``; ``gicp,GICP``) run once.
     """
     from eliot_lo.core.metrics import merge_reports
-    from eliot_lo.io.kitti import KittiSequence, sequence_name
+    from eliot_lo.io.dataset import open_sequences
+    from eliot_lo.io.kitti import sequence_name
     from eliot_lo.odometry.pipeline import OdometryPipeline
     from eliot_lo.odometry.results import check_results_dir, versions
 
@@ -159,10 +160,7 @@ def run_benchmark(
         for m in meths:
             for s in seqs:
                 check_results_dir(Path(out_dir) / m / s, overwrite=False)
-    datasets = {s: KittiSequence(data_root, s) for s in seqs}
-    for s, ds in datasets.items():
-        if ds.gt_poses is None:
-            raise EliotError(f"sequence {s} has no ground truth (poses/{s}.txt)", path=data_root)
+    datasets = dict(zip(seqs, open_sequences(data_root, seqs, what="benchmark")))
 
     per_sequence: dict[str, dict[str, dict[str, Any]]] = {}
     summary: dict[str, dict[str, Any]] = {}

@@ -1,11 +1,11 @@
 """``OdometryPipeline(dataset, estimator, out_dir).run()``: any dataset, any method, one
 results folder (after KISS-ICP's ``OdometryPipeline``).
 
-Dataset contract (duck-typed; :class:`~eliot_lo.io.kitti.KittiSequence`,
-:class:`~eliot_lo.io.scans.ScanFolder` and :class:`~eliot_lo.io.rosbag.RosbagDataset`
-implement it): ``len(ds)``, ``ds[i] -> (N, 4) float32``, and optionally ``timestamps``
-(seconds, one per scan), ``gt_poses`` (``T_world_lidar`` ``(N, 4, 4)`` or ``None``),
-``calib`` (with ``Tr`` = ``T_cam0_velo``, or ``None``) and ``sequence_id``.
+The dataset is anything that keeps the contract of :mod:`eliot_lo.io.dataset` (the
+readers there, opened by :func:`eliot_lo.io.dataset.open_dataset`), or a plain sequence of
+scans (taken by :func:`~eliot_lo.io.dataset.as_dataset` as an in-memory dataset): scans,
+timestamps, ground truth ``T_world_lidar`` and ``T_cam0_lidar``, the map of its poses to
+the devkit's camera frame, which scores the run and writes ``poses_kitti.txt``.
 
 A frame that cannot be read (the reader raises :class:`~eliot_lo.errors.EliotError` or
 ``OSError``), that is not a plausible scan (:func:`~eliot_lo.odometry.base.as_scan`:
@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from eliot_lo.errors import EliotError
+from eliot_lo.io.dataset import Dataset, as_dataset, location
 from eliot_lo.odometry.base import Estimator, as_scan
 from eliot_lo.odometry.results import (
     OdometryResult,
@@ -51,7 +52,6 @@ __all__ = [
     "OdometryPipeline",
     "OdometryResult",
     "check_results_dir",
-    "open_dataset",
     "output_frames",
 ]
 
@@ -75,7 +75,7 @@ class OdometryPipeline:
 
     def __init__(
         self,
-        dataset: Any,
+        dataset: Dataset | Any,
         estimator: Estimator,
         out_dir: str | Path | None = None,
         *,
@@ -89,7 +89,7 @@ class OdometryPipeline:
         console: Any = None,
         overwrite: bool = False,
     ):
-        self.dataset = dataset
+        self.dataset = dataset = as_dataset(dataset)
         self.estimator = estimator
         self.out_dir = None if out_dir is None else check_results_dir(out_dir, overwrite=overwrite)
         self.overwrite = overwrite
@@ -122,29 +122,15 @@ class OdometryPipeline:
 
     # ------------------------------------------------------------------ reading
 
-    def _where(self) -> Path | None:
-        """The dataset's folder or file, for messages."""
-        where = getattr(self.dataset, "path", None)
-        return None if where is None else Path(where)
-
-    def _scan_file(self, k: int) -> Path | None:
-        """The file of dataset frame ``k`` (KITTI, scan folders), else the dataset (bags)."""
-        scan_path = getattr(self.dataset, "scan_path", None)
-        if scan_path is not None:
-            try:
-                return Path(scan_path(k))
-            except (IndexError, OSError, EliotError):  # pragma: no cover - defensive
-                pass
-        return self._where()
+    def _where(self, k: int | None = None) -> Path | None:
+        """The file of dataset frame ``k`` where it has one, else the dataset's path."""
+        return location(self.dataset, k)
 
     def _frames(self) -> slice:
         return slice(self.start, self.start + self.num_frames)
 
     def _timestamps(self) -> np.ndarray:
-        t = getattr(self.dataset, "timestamps", None)
-        if t is None:
-            return np.arange(self.start, self.start + self.num_frames, dtype=np.float64) * 0.1
-        t = np.asarray(t, dtype=np.float64).reshape(-1)
+        t = np.asarray(self.dataset.timestamps, dtype=np.float64).reshape(-1)
         if len(t) < self.start + self.num_frames:
             raise EliotError(f"{len(t)} timestamps for {self.start + self.num_frames} frames", path=self._where())
         return t[self._frames()]
@@ -161,7 +147,7 @@ class OdometryPipeline:
     def _skipped(self, i: int, exc: Exception, messages: dict[int, str]) -> None:
         """Record and report why frame ``i`` of the run is skipped (naming its file)."""
         if isinstance(exc, EliotError) and exc.path is None:
-            exc = EliotError(exc.reason, path=self._scan_file(self.start + i))
+            exc = EliotError(exc.reason, path=self._where(self.start + i))
         messages[i] = str(exc)
         self._report(i, messages[i])
 
@@ -250,14 +236,14 @@ class OdometryPipeline:
         result = OdometryResult(
             poses=poses, timestamps=self._timestamps(), time_ms=time_ms, skipped=skipped,
             messages=messages, failed=failed, out_dir=self.out_dir, first_frame=self.start,
-            method=est.name, sequence=str(getattr(self.dataset, "sequence_id", "")),
-            calib=getattr(self.dataset, "calib", None), gt_poses=self._gt(),
+            method=est.name, sequence=str(self.dataset.sequence_id),
+            T_cam0_lidar=self.dataset.T_cam0_lidar, gt_poses=self._gt(),
         )
         if result.gt_poses is not None:
             from eliot_lo.io.kitti import kitti_evaluate_lidar
 
             sid = result.sequence or "seq"
-            result.report = kitti_evaluate_lidar({sid: (result.gt_poses, poses, result.calib)}, align="se3")
+            result.report = kitti_evaluate_lidar({sid: (result.gt_poses, poses, result.T_cam0_lidar)}, align="se3")
         result.metrics = self._metrics(result)
         if self.out_dir is not None:
             result.config = self._config(result)
@@ -267,7 +253,7 @@ class OdometryPipeline:
     # ------------------------------------------------------------------ outputs
 
     def _gt(self) -> np.ndarray | None:
-        gt = getattr(self.dataset, "gt_poses", None)
+        gt = self.dataset.gt_poses
         if gt is None:
             return None
         gt = np.asarray(gt, dtype=np.float64)
@@ -310,7 +296,7 @@ class OdometryPipeline:
             "method": self.estimator.config(),
             "dataset": {
                 "type": type(self.dataset).__name__,
-                "path": str(getattr(self.dataset, "path", getattr(self.dataset, "root", ""))),
+                "path": "" if self.dataset.path is None else str(self.dataset.path),
                 "sequence": result.sequence,
                 "first_frame": self.start,
                 "frames": self.num_frames,
@@ -321,45 +307,8 @@ class OdometryPipeline:
                 "max_skipped": self.max_skipped,
             },
             "poses_kitti_frame": result.kitti_frame,
-            "output_frames": output_frames(result.calib),
+            "output_frames": output_frames(result.T_cam0_lidar),
             "versions": versions(),
             **self.run_config,
         }
 
-
-def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | None = None) -> Any:
-    """Open ``data`` as an odometry dataset, by what it is:
-
-    * a KITTI odometry root (has ``sequences/``) with ``sequence`` -> :class:`KittiSequence`;
-      a sequence folder ``ROOT/sequences/XX`` (has ``velodyne/``) and its ``velodyne/``
-      folder work without ``sequence`` and give the same dataset (calibration, ground truth);
-    * a ``.bag`` file or a ROS 2 bag folder (``metadata.yaml``) -> :class:`RosbagDataset`
-      (``topic``: the PointCloud2 topic, default the only one);
-    * a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans -> :class:`ScanFolder`.
-    """
-    from eliot_lo.io.kitti import KittiSequence
-
-    path = Path(data)
-    if not path.exists():
-        raise EliotError("data not found", path=path)
-    if path.is_dir() and (path / "sequences").is_dir():
-        if sequence is None:
-            from eliot_lo.io.kitti import list_sequences
-
-            raise EliotError(
-                f"a KITTI root needs --sequence (has: {', '.join(list_sequences(path)) or 'none'})", path=path
-            )
-        return KittiSequence(path, sequence)
-    if path.is_dir() and (path / "velodyne").is_dir() and path.parent.name == "sequences":
-        return KittiSequence(path.parent.parent, sequence or path.name)
-    if path.is_dir() and path.name == "velodyne" and path.parent.parent.name == "sequences":
-        return KittiSequence(path.parent.parent.parent, sequence or path.parent.name)
-    if (path.is_file() and path.suffix in (".bag", ".db3", ".mcap")) or (path.is_dir() and (path / "metadata.yaml").is_file()):
-        from eliot_lo.io.rosbag import RosbagDataset
-
-        return RosbagDataset(path, topic)
-    if path.is_dir():
-        from eliot_lo.io.scans import ScanFolder
-
-        return ScanFolder(path)
-    raise EliotError("not a KITTI root, scan folder or bag (.bag file or ROS 2 bag folder)", path=path)

@@ -64,7 +64,7 @@ class OdometryResult:
     first_frame: int = 0  # dataset index of the run's first frame
     method: str = ""  # the estimator's name
     sequence: str = ""  # the dataset's sequence id ("" when it has none)
-    calib: Any = None  # the dataset's calibration (Tr = T_cam0_velo), or None
+    T_cam0_lidar: np.ndarray | None = None  # the dataset's map to the devkit's camera frame (Tr), or None
     gt_poses: np.ndarray | None = None  # (N, 4, 4) ground truth T_world_lidar of the run's frames
     report: Any = None  # the KITTI metric (eliot_lo.core.metrics.KittiReport) with ground truth
     config: dict[str, Any] = field(default_factory=dict)  # config.yaml
@@ -87,7 +87,7 @@ class OdometryResult:
     @property
     def kitti_frame(self) -> str:
         """The frame of ``poses_kitti.txt`` and of the metric: ``camera`` with a calibration."""
-        return "camera" if self.calib is not None else "lidar"
+        return "camera" if self.T_cam0_lidar is not None else "lidar"
 
 
 def versions() -> dict[str, str]:
@@ -120,9 +120,9 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
-def output_frames(calib: Any) -> dict[str, str]:
+def output_frames(T_cam0_lidar: Any) -> dict[str, str]:
     """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``)."""
-    kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if calib is not None else "lidar (T_world_lidar)"
+    kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if T_cam0_lidar is not None else "lidar (T_world_lidar)"
     return {"poses_kitti.txt": kitti, "poses_tum.txt": "lidar (T_world_lidar)", "poses.npy": "lidar (T_world_lidar)"}
 
 
@@ -155,8 +155,8 @@ def _write_into(out: Path, result: OdometryResult, *, plots: bool) -> None:
     from eliot_lo.io.kitti import write_poses, write_poses_camera_frame
     from eliot_lo.io.tum import write_tum
 
-    if result.calib is not None:
-        write_poses_camera_frame(out / "poses_kitti.txt", result.poses, result.calib)
+    if result.T_cam0_lidar is not None:
+        write_poses_camera_frame(out / "poses_kitti.txt", result.poses, result.T_cam0_lidar)
     else:
         write_poses(out / "poses_kitti.txt", result.poses)
     write_tum(out / "poses_tum.txt", result.timestamps, result.poses)
@@ -183,10 +183,10 @@ def _plots(out: Path, result: OdometryResult) -> None:
     from eliot_lo.io.kitti import devkit_frame
     from eliot_lo.plots import plot_error_curves, plot_trajectory
 
-    gt_eval, est_eval = devkit_frame(result.gt_poses, result.calib), devkit_frame(result.poses, result.calib)
+    gt_eval, est_eval = devkit_frame(result.gt_poses, result.T_cam0_lidar), devkit_frame(result.poses, result.T_cam0_lidar)
     # the estimate starts at the identity; drawn from the ground truth's first pose
     est_eval = gt_eval[0] @ inverse(est_eval[0]) @ est_eval
-    plane = "xz" if result.calib is not None else "xy"
+    plane = "xz" if result.T_cam0_lidar is not None else "xy"
     name, title = result.method, f"{result.method} {result.sequence}".strip()
     plot_trajectory(gt_eval, {name: est_eval}, out / "trajectory.png", plane=plane, title=title)
     errs = kitti_sequence_errors(gt_eval, est_eval)

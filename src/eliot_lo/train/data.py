@@ -33,18 +33,18 @@ import logging
 import math
 import os
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader, Sampler
+from torch.utils.data import Dataset as TorchDataset
 
 from eliot_lo.core.geometry import matrix_to_dual_quat, range_mask, relative
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
-from eliot_lo.io.kitti import KittiSequence, read_velodyne_bin, sequence_name
+from eliot_lo.io.dataset import Dataset, location, open_sequences
 from eliot_lo.model.preprocess import budget_options, prepare_scan
 from eliot_lo.train.augment import PairAugmenter
 from eliot_lo.train.config import ExperimentConfig
@@ -57,61 +57,13 @@ __all__ = [
     "ScanPreprocessor",
     "ShardSampler",
     "build_datasets",
-    "SequenceInfo",
     "collate_pairs",
     "default_cache_dir",
-    "open_sequences",
 ]
 
 log = logging.getLogger("eliot_lo.train")
 
 CACHE_VERSION = 1  # bump when the preprocessing code changes what it produces
-
-
-# --------------------------------------------------------------------------- sequences
-
-
-@dataclass(frozen=True)
-class SequenceInfo:
-    """What a pair dataset needs of one sequence: scan paths, LiDAR-frame poses, calib Tr."""
-
-    sequence_id: str
-    scan_paths: tuple[Path, ...]
-    T_world_lidar: np.ndarray  # (N, 4, 4)
-    Tr: np.ndarray | None  # T_cam0_velo when calib.txt exists
-
-
-def open_sequences(root: str | Path, sequences: Sequence[str], *, what: str = "training") -> list[SequenceInfo]:
-    """Check and open ``sequences`` of a KITTI-layout ``root``; every problem is an
-    :class:`EliotError` raised before any training starts (missing root, sequence, scans,
-    ground-truth poses, or a pose count that does not match the scans)."""
-    root = Path(root).expanduser()
-    if not root.is_dir():
-        raise EliotError("data root not found", path=root)
-    if not (root / "sequences").is_dir():
-        raise EliotError("not a KITTI-layout data root (no 'sequences' folder)", path=root)
-    if not sequences:
-        raise EliotError(f"no {what} sequences configured", path=root)
-    infos = []
-    for sid in sequences:
-        sid = sequence_name(sid)
-        if not (root / "sequences" / sid).is_dir():
-            raise EliotError(f"{what} sequence {sid} not found", path=root / "sequences" / sid)
-        seq = KittiSequence(root, sid)
-        if len(seq) < 2:
-            raise EliotError(f"{what} sequence {sid} has {len(seq)} scans; pairs need at least 2", path=seq.path)
-        poses = seq.gt_poses
-        if poses is None:
-            raise EliotError(f"{what} sequence {sid} has no ground-truth poses", path=seq.gt_poses_path)
-        infos.append(
-            SequenceInfo(
-                sid,
-                tuple(seq.scan_paths),
-                np.asarray(poses, dtype=np.float64),
-                None if seq.calib is None else np.asarray(seq.calib.Tr),
-            )
-        )
-    return infos
 
 
 # --------------------------------------------------------------------------- preprocessing
@@ -205,15 +157,17 @@ class ScanCache:
         k = self.key(path)
         return self.cache_dir / k[:2] / f"{k}.npy"
 
-    def load(self, path: str | Path) -> np.ndarray:
-        """Preprocessed ``(M, 4)`` float32 points of the scan at ``path``."""
-        path = Path(path)
-        entry = self.entry(path) if path.is_file() else None
+    def load(self, dataset: Dataset, index: int) -> np.ndarray:
+        """Preprocessed ``(M, 4)`` float32 points of scan ``index`` of ``dataset``, read
+        through the dataset contract; cached on disk under the scan's own file
+        (``dataset.scan_path``), not cached for a scan without one (a bag message)."""
+        path = dataset.scan_path(index)
+        entry = self.entry(Path(path)) if path is not None and Path(path).is_file() else None
         if entry is not None and entry.is_file():
             cached = self._read_entry(entry)
             if cached is not None:
                 return cached
-        points = self.preprocessor(read_velodyne_bin(path))
+        points = self.preprocessor(dataset[index])
         if entry is not None:
             self._write_entry(entry, points)
         return points
@@ -247,8 +201,10 @@ class ScanCache:
 # --------------------------------------------------------------------------- datasets
 
 
-class PairDataset(Dataset):
-    """Scan pairs of KITTI-layout sequences with their ground-truth motion.
+class PairDataset(TorchDataset):
+    """Scan pairs of sequences with ground truth (datasets of :mod:`eliot_lo.io.dataset`,
+    read through its contract: ``len``, ``ds[k]``, ``gt_poses``, ``scan_path``) and their
+    ground-truth motion.
 
     Items are dicts: ``points_p``, ``points_q`` ``(num_points, 4)`` float32; ``T_p_q``
     ``(4, 4)`` float64 (after augmentation); ``dq_gt`` ``(8,)`` float32 canonical dual
@@ -266,7 +222,7 @@ class PairDataset(Dataset):
 
     def __init__(
         self,
-        sequences: Sequence[SequenceInfo],
+        sequences: Sequence[Dataset],
         num_points: int,
         preprocessor: ScanPreprocessor | None = None,
         *,
@@ -289,7 +245,9 @@ class PairDataset(Dataset):
         self.cache = ScanCache(preprocessor or ScanPreprocessor(), cache_dir)
         pairs = []
         for si, seq in enumerate(self.sequences):
-            n = len(seq.scan_paths)
+            if seq.gt_poses is None:
+                raise EliotError("a pair dataset needs ground-truth poses", path=location(seq))
+            n = len(seq)
             seq_pairs = [(si, k, k + s) for s in frame_skips for k in range(n - s)]
             seq_pairs.sort(key=lambda t: (t[1], t[2]))
             if max_pairs_per_sequence is not None:
@@ -298,7 +256,7 @@ class PairDataset(Dataset):
         if not pairs:
             raise EliotError(f"no scan pairs with frame skips {list(frame_skips)} in the configured sequences")
         self.pairs = np.asarray(pairs, dtype=np.int64)  # (M, 3): sequence, frame_p, frame_q
-        self._bad: set[Path] = set()
+        self._bad: set[tuple[int, int]] = set()  # (sequence, frame) of scans that failed
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -306,23 +264,24 @@ class PairDataset(Dataset):
     def label(self, index: int) -> np.ndarray:
         """Ground-truth ``T_P_Q = inv(T_world_p) @ T_world_q`` of pair ``index`` (no augmentation)."""
         si, kp, kq = self.pairs[index]
-        poses = self.sequences[si].T_world_lidar
+        poses = self.sequences[si].gt_poses
         return relative(poses[kp], poses[kq])
 
     def _scan(self, si: int, k: int) -> np.ndarray | None:
-        path = self.sequences[si].scan_paths[k]
-        if path in self._bad:
+        if (si, k) in self._bad:
             return None
+        seq = self.sequences[si]
         try:
-            points = self.cache.load(path)
+            points = self.cache.load(seq, k)
         except (EliotError, OSError, ValueError) as exc:
             reason = exc.reason if isinstance(exc, EliotError) else str(exc)
-            log.warning("skipping unreadable scan %s: %s", path, reason)
-            self._bad.add(path)
+            log.warning("skipping unreadable scan %s: %s", location(seq, k), reason)
+            self._bad.add((si, k))
             return None
         if len(points) < self.min_points:
-            log.warning("skipping scan %s: %d points after preprocessing (< %d)", path, len(points), self.min_points)
-            self._bad.add(path)
+            log.warning("skipping scan %s: %d points after preprocessing (< %d)", location(seq, k), len(points),
+                        self.min_points)
+            self._bad.add((si, k))
             return None
         return points
 
@@ -368,11 +327,11 @@ class PairDataset(Dataset):
                 "dq_gt": matrix_to_dual_quat(T).astype(np.float32), "index": i, "sequence": si,
                 "frame_p": kp, "frame_q": kq, "valid": False}
 
-    def pair_paths(self, index: int) -> tuple[Path, Path]:
-        """The scan files of pair ``index``."""
+    def pair_paths(self, index: int) -> tuple[Path | None, Path | None]:
+        """The scan files of pair ``index`` (:func:`eliot_lo.io.dataset.location`)."""
         si, kp, kq = (int(v) for v in self.pairs[index])
-        paths = self.sequences[si].scan_paths
-        return paths[kp], paths[kq]
+        seq = self.sequences[si]
+        return location(seq, kp), location(seq, kq)
 
 
 def build_datasets(cfg: ExperimentConfig, root: str | Path) -> tuple[PairDataset, PairDataset]:
@@ -496,7 +455,7 @@ class ResumableDataLoader(DataLoader):
     """
 
     def __init__(
-        self, dataset: Dataset, sampler: EpochSampler, batch_size: int, *, drop_last: bool = True, **kwargs: Any
+        self, dataset: TorchDataset, sampler: EpochSampler, batch_size: int, *, drop_last: bool = True, **kwargs: Any
     ):
         super().__init__(dataset, batch_size=batch_size, sampler=sampler, drop_last=drop_last, **kwargs)
         self.consumed_batches = 0

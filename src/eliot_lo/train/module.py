@@ -39,7 +39,8 @@ from eliot_lo.core.metrics import KittiReport, trajectory_distances
 from eliot_lo.errors import EliotError
 from eliot_lo.io.kitti import kitti_evaluate_lidar
 from eliot_lo.train.config import ExperimentConfig, OptimConfig
-from eliot_lo.train.data import PairDataset, ResumableDataLoader, SequenceInfo
+from eliot_lo.io.dataset import Dataset
+from eliot_lo.train.data import PairDataset, ResumableDataLoader
 
 __all__ = [
     "EliotLightningModule",
@@ -83,11 +84,12 @@ def lr_factor(step: int, optim: OptimConfig, max_steps: int) -> float:
     return optim.min_lr_ratio + (1.0 - optim.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
-def _sequence_poses(seq: SequenceInfo, num_pairs: int, T_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
+def _sequence_poses(seq: Dataset, num_pairs: int, T_rel: np.ndarray) -> tuple[np.ndarray, np.ndarray, Any]:
     """Ground truth and chained estimate (the first ``num_pairs + 1`` poses, LiDAR frame) and
-    the sequence's ``Tr`` (or None), as :func:`eliot_lo.io.kitti.kitti_evaluate_lidar` scores them."""
-    gt = seq.T_world_lidar[: num_pairs + 1]
-    return gt, accumulate(T_rel, T_world_first=gt[0]), seq.Tr
+    the sequence's map to the devkit's frame (``T_cam0_lidar``, or None), as
+    :func:`eliot_lo.io.kitti.kitti_evaluate_lidar` scores them."""
+    gt = np.asarray(seq.gt_poses, dtype=np.float64)[: num_pairs + 1]
+    return gt, accumulate(T_rel, T_world_first=gt[0]), seq.T_cam0_lidar
 
 
 def _sequence_order(dataset: PairDataset, si: int) -> np.ndarray:
@@ -153,7 +155,7 @@ def check_validation_lengths(dataset: PairDataset, lengths: Sequence[float]) -> 
     shortest = min(lengths)
     for si, seq in enumerate(dataset.sequences):
         n = int(np.sum(dataset.pairs[:, 0] == si))
-        dist = trajectory_distances(seq.T_world_lidar[: n + 1])
+        dist = trajectory_distances(np.asarray(seq.gt_poses)[: n + 1])
         if len(dist) == 0 or dist[-1] < shortest:
             raise EliotError(
                 f"validation sequence {seq.sequence_id} is {float(dist[-1]) if len(dist) else 0.0:.2f} m long, "

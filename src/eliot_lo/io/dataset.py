@@ -1,0 +1,292 @@
+"""Odometry datasets: the one contract every reader implements, and the one factory.
+
+A dataset is a sequence of LiDAR scans and what is known about them, as KISS-ICP's
+datasets carry their scans, timestamps, ground truth and ``apply_calibration``. The
+contract (:class:`Dataset`) is what the odometry pipeline, the benchmark, ``eliot
+attention`` and training's pair datasets read, and nothing else:
+
+===================== =====================================================================
+``len(ds)``           number of scans
+``ds[i]``             scan ``i``: ``(N, 4)`` float32 x, y, z, intensity in the LiDAR frame
+``ds.path``           the folder or file the scans come from (for messages), or ``None``
+``ds.sequence_id``    a name for results and reports (``"07"``, a folder's or bag's name)
+``ds.timestamps``     ``(len,)`` seconds, one per scan
+``ds.gt_poses``       ``(len, 4, 4)`` ground truth ``T_world_lidar``, or ``None``
+``ds.T_cam0_lidar``   ``(4, 4)``: how its LiDAR-frame poses map to the frame the KITTI devkit
+                      scores (``P = T_cam0_lidar @ T_world_lidar @ inv(T_cam0_lidar)``, the
+                      calibration's ``Tr``), or ``None``: scored and written as they are
+``ds.scan_path(i)``   the file that holds scan ``i`` alone, or ``None`` (a bag's messages):
+                      named in messages and the key of training's scan cache
+``ds.close()``        release what it holds open (bags); nothing for files
+===================== =====================================================================
+
+:class:`ScanDataset` is the base of every reader here (:class:`~eliot_lo.io.kitti.KittiSequence`,
+:class:`~eliot_lo.io.scans.ScanFolder`, :class:`~eliot_lo.io.rosbag.RosbagDataset`,
+:class:`InMemoryDataset`): a reader defines ``__len__`` and ``__getitem__`` and overrides
+what it knows; the rest has the documented defaults (a 10 Hz clock, no ground truth, no
+calibration, no per-scan file). Readers of other formats (a user's own) may subclass it or
+implement the members themselves.
+
+:func:`open_dataset` opens a path by what it is (KITTI root, sequence or ``velodyne``
+folder, bag, scan folder); :func:`open_sequences` opens the ground-truth sequences of a
+KITTI-layout root for training and the benchmark, every problem reported before any work.
+:func:`as_dataset` takes a plain sequence of scans (a list of arrays) as an
+:class:`InMemoryDataset` and refuses an object that implements the contract in part.
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
+from eliot_lo.errors import EliotError
+
+__all__ = [
+    "CONTRACT",
+    "Dataset",
+    "InMemoryDataset",
+    "ScanDataset",
+    "as_dataset",
+    "location",
+    "open_dataset",
+    "open_sequences",
+]
+
+#: the members of the contract besides ``len`` and indexing
+CONTRACT = ("path", "sequence_id", "timestamps", "gt_poses", "T_cam0_lidar", "scan_path", "close")
+
+
+class Dataset(Protocol):
+    """The dataset contract (see the module docs); :class:`ScanDataset` implements it."""
+
+    path: Path | None
+    sequence_id: str
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, index: int) -> np.ndarray: ...
+
+    @property
+    def timestamps(self) -> np.ndarray: ...
+
+    @property
+    def gt_poses(self) -> np.ndarray | None: ...
+
+    @property
+    def T_cam0_lidar(self) -> np.ndarray | None: ...
+
+    def scan_path(self, index: int) -> Path | None: ...
+
+    def close(self) -> None: ...
+
+
+class ScanDataset:
+    """Base of the datasets: the contract's defaults, iteration and ``with`` support.
+
+    Subclasses define ``__len__`` and ``__getitem__``; they override ``timestamps``
+    (default: ``i * frame_period``, KITTI's 10 Hz), ``gt_poses`` (default ``None``),
+    ``calib`` (default ``None``; ``T_cam0_lidar`` is its ``Tr``), ``scan_path`` (default
+    ``None``) and ``close`` (default: nothing) where they know better.
+    """
+
+    path: Path | None = None
+    sequence_id: str = ""
+    gt_poses: np.ndarray | None = None
+    calib: Any = None  # a KittiCalib (Tr = T_cam0_velo) where the data has calib.txt
+    frame_period: float = KITTI_FRAME_PERIOD
+
+    def __len__(self) -> int:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def __getitem__(self, index: int) -> np.ndarray:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        for i in range(len(self)):
+            yield self[i]
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        """Seconds per scan; this default is a clock at ``frame_period`` (10 Hz) from 0."""
+        return np.arange(len(self), dtype=np.float64) * self.frame_period
+
+    @property
+    def T_cam0_lidar(self) -> np.ndarray | None:
+        """The calibration's ``Tr`` (``T_cam0_velo``), or ``None`` without one."""
+        return None if self.calib is None else np.asarray(self.calib.Tr, dtype=np.float64)
+
+    def scan_path(self, index: int) -> Path | None:
+        """The file holding scan ``index`` alone; ``None`` here (no per-scan file)."""
+        return None
+
+    def close(self) -> None:
+        """Release what the dataset holds open; nothing here."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class InMemoryDataset(ScanDataset):
+    """Scans already in memory (a list of ``(N, 4)`` arrays, or any sequence of them) as a
+    dataset, with optional ``timestamps``, ``gt_poses`` (``T_world_lidar``) and
+    ``T_cam0_lidar``. The scans are indexed as given (not copied)."""
+
+    def __init__(
+        self,
+        scans: Sequence[np.ndarray],
+        *,
+        timestamps: np.ndarray | None = None,
+        gt_poses: np.ndarray | None = None,
+        T_cam0_lidar: np.ndarray | None = None,
+        sequence_id: str = "",
+    ):
+        self.scans = scans
+        n = len(scans)
+        self.sequence_id = str(sequence_id)
+        self._timestamps = None if timestamps is None else self._per_scan(timestamps, (n,), "timestamps")
+        self.gt_poses = None if gt_poses is None else self._per_scan(gt_poses, (n, 4, 4), "ground-truth poses")
+        self._Tr = None if T_cam0_lidar is None else self._per_scan(T_cam0_lidar, (4, 4), "T_cam0_lidar")
+
+    @staticmethod
+    def _per_scan(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != shape:
+            raise EliotError(f"{what} must have shape {shape}, got {arr.shape}")
+        return arr
+
+    def __repr__(self) -> str:
+        return f"InMemoryDataset(len={len(self)})"
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        return self.scans[index]
+
+    @property
+    def timestamps(self) -> np.ndarray:
+        return super().timestamps if self._timestamps is None else self._timestamps
+
+    @property
+    def T_cam0_lidar(self) -> np.ndarray | None:
+        return self._Tr
+
+
+def _has(obj: Any, name: str) -> bool:
+    """``obj`` has member ``name``, found without running a property (no file is read)."""
+    try:
+        inspect.getattr_static(obj, name)
+    except AttributeError:
+        return False
+    return True
+
+
+def location(ds: Dataset, index: int | None = None) -> Path | None:
+    """What a message about scan ``index`` of ``ds`` names: the scan's own file where it has
+    one (KITTI, scan folders), else the dataset's folder or file (bags), else ``None``."""
+    if index is not None:
+        try:
+            found = ds.scan_path(index)
+        except (IndexError, OSError, EliotError):  # pragma: no cover - defensive
+            found = None
+        if found is not None:
+            return Path(found)
+    return None if ds.path is None else Path(ds.path)
+
+
+def as_dataset(obj: Any) -> Dataset:
+    """``obj`` as a :class:`Dataset`: a :class:`ScanDataset` or an object with every member
+    of the contract as it is; a plain sequence of scans (``len`` and indexing, none of the
+    contract's other members) as an :class:`InMemoryDataset` view. An object with only some
+    of the members is refused, naming the missing ones (it would lose what it has)."""
+    if isinstance(obj, ScanDataset):
+        return obj
+    if not (_has(obj, "__len__") and _has(obj, "__getitem__")):
+        raise EliotError(f"a dataset needs len() and indexing; got {type(obj).__name__}")
+    present = [m for m in CONTRACT if _has(obj, m)]
+    if not present:
+        return InMemoryDataset(obj)
+    missing = [m for m in CONTRACT if m not in present]
+    if missing:
+        raise EliotError(
+            f"{type(obj).__name__} implements the dataset contract in part: missing {', '.join(missing)} "
+            "(see eliot_lo.io.dataset; subclass ScanDataset for the defaults)"
+        )
+    return obj
+
+
+def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | None = None) -> ScanDataset:
+    """Open ``data`` as an odometry dataset, by what it is:
+
+    * a KITTI odometry root (has ``sequences/``) with ``sequence`` -> :class:`KittiSequence`;
+      a sequence folder ``ROOT/sequences/XX`` (has ``velodyne/``) and its ``velodyne/``
+      folder work without ``sequence`` and give the same dataset (calibration, ground truth);
+    * a ``.bag`` file or a ROS 2 bag folder (``metadata.yaml``) -> :class:`RosbagDataset`
+      (``topic``: the PointCloud2 topic, default the only one);
+    * a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans -> :class:`ScanFolder`.
+    """
+    from eliot_lo.io.kitti import KittiSequence, list_sequences
+
+    path = Path(data)
+    if not path.exists():
+        raise EliotError("data not found", path=path)
+    if path.is_dir() and (path / "sequences").is_dir():
+        if sequence is None:
+            raise EliotError(
+                f"a KITTI root needs --sequence (has: {', '.join(list_sequences(path)) or 'none'})", path=path
+            )
+        return KittiSequence(path, sequence)
+    if path.is_dir() and (path / "velodyne").is_dir() and path.parent.name == "sequences":
+        return KittiSequence(path.parent.parent, sequence or path.name)
+    if path.is_dir() and path.name == "velodyne" and path.parent.parent.name == "sequences":
+        return KittiSequence(path.parent.parent.parent, sequence or path.parent.name)
+    if (path.is_file() and path.suffix in (".bag", ".db3", ".mcap")) or (path.is_dir() and (path / "metadata.yaml").is_file()):
+        from eliot_lo.io.rosbag import RosbagDataset
+
+        return RosbagDataset(path, topic)
+    if path.is_dir():
+        from eliot_lo.io.scans import ScanFolder
+
+        return ScanFolder(path)
+    raise EliotError("not a KITTI root, scan folder or bag (.bag file or ROS 2 bag folder)", path=path)
+
+
+def open_sequences(
+    root: str | Path, sequences: Sequence[str | int], *, what: str = "training", min_scans: int = 2
+) -> list[ScanDataset]:
+    """The sequences ``sequences`` of the KITTI-layout ``root``, each with ground truth.
+
+    Every problem is an :class:`EliotError` raised before any work starts, naming what the
+    sequences are for (``what``: training, validation, benchmark): a missing root or
+    ``sequences`` folder, an unknown sequence, fewer than ``min_scans`` scans, no
+    ground-truth poses (or a pose count that does not match the scans).
+    """
+    from eliot_lo.io.kitti import KittiSequence, sequence_name
+
+    root = Path(root).expanduser()
+    if not root.is_dir():
+        raise EliotError("data root not found", path=root)
+    if not (root / "sequences").is_dir():
+        raise EliotError("not a KITTI-layout data root (no 'sequences' folder)", path=root)
+    if not sequences:
+        raise EliotError(f"no {what} sequences configured", path=root)
+    out = []
+    for sid in sequences:
+        sid = sequence_name(sid)
+        if not (root / "sequences" / sid).is_dir():
+            raise EliotError(f"{what} sequence {sid} not found", path=root / "sequences" / sid)
+        seq = KittiSequence(root, sid)
+        if len(seq) < min_scans:
+            raise EliotError(f"{what} sequence {sid} has {len(seq)} scans; pairs need at least {min_scans}", path=seq.path)
+        if seq.gt_poses is None:
+            raise EliotError(f"{what} sequence {sid} has no ground-truth poses", path=seq.gt_poses_path)
+        out.append(seq)
+    return out
