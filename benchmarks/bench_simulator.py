@@ -6,7 +6,9 @@ folder exactly as ``eliot simulate`` does (with ``--labels``, SemanticKITTI labe
 too). Reports wall-clock frames/s (the whole ``simulate_sequence`` call, world construction
 included, and the per-frame loop alone), user CPU seconds per frame and frames per CPU
 second (meaningful when the machine is shared: what one free core would do), points and
-MB per frame, the peak resident memory. Output: a table, and JSON with ``--json``.
+MB per frame, the peak resident memory. ``--threads``: ray-casting threads (default every
+core, at most 8; the scans are the same bytes for any number). Output: a table, and JSON
+with ``--json``.
 
     python benchmarks/bench_simulator.py                      # 64 x 1024, 200 frames of 07
     python benchmarks/bench_simulator.py --azimuth-bins 2048 --frames 100
@@ -39,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--moving-vehicles", action="store_true")
     ap.add_argument("--motion-distortion", action="store_true")
     ap.add_argument("--labels", action="store_true", help="also write labels/NNNNNN.label")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="ray-casting threads (default: every core, at most 8)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
 
@@ -48,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     frames = range(args.start, args.start + args.frames)
     T, times = load_trajectory(args.trajectory, frames=frames, seed=args.seed)
     common = dict(sensor=args.sensor, azimuth_bins=args.azimuth_bins, seed=args.seed,
-                  moving_vehicles=args.moving_vehicles, motion_distortion=args.motion_distortion or None)
+                  moving_vehicles=args.moving_vehicles, motion_distortion=args.motion_distortion or None,
+                  threads=args.threads)
     with tempfile.TemporaryDirectory() as tmp:
         # 1) the public call, end to end
         u0, s0 = _cpu()
@@ -80,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         "frames": n,
         "sensor": args.sensor,
         "rays_per_frame": sim.sensor.num_rays,
+        "threads": sim.world.threads,
         "frames_per_s": n / wall,
         "frames_per_s_loop": n / (t_scan + t_write),
         "user_cpu_s_per_frame": (u1 - u0) / n,

@@ -352,10 +352,11 @@ def test_random_drive_is_kitti_like():
 
 
 def test_same_seed_gives_byte_identical_files(tmp_path):
+    """Same seed, same bytes: also on 1 and on 3 ray-casting threads (rays cast in chunks)."""
     T, t = random_drive(8, seed=0)
-    for name in ("a", "b"):
+    for name, threads in (("a", 1), ("b", 3)):
         simulate_sequence(tmp_path / name, "00", T, t, azimuth_bins=512, seed=9, moving_vehicles=True,
-                          labels=True)
+                          labels=True, threads=threads)
     simulate_sequence(tmp_path / "c", "00", T, t, azimuth_bins=512, seed=10, moving_vehicles=True,
                       labels=True)
     a, b, c = (file_digests(tmp_path / n) for n in "abc")

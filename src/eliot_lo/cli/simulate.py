@@ -47,6 +47,10 @@ def simulate(
         bool, typer.Option("--overwrite", help="Replace an existing output sequence.")
     ] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    threads: Annotated[
+        int | None,
+        typer.Option("--threads", min=1, help="Ray-casting threads (default: every core, at most 8; same files for any)."),
+    ] = None,
 ) -> int:
     """Simulate a KITTI-like LiDAR sequence along a trajectory."""
     import time
@@ -66,7 +70,7 @@ def simulate(
     path = simulate_sequence(
         out, sequence, T, times, sensor=sensor, azimuth_bins=azimuth_bins, seed=seed,
         overwrite=overwrite, progress=not quiet, motion_distortion=motion_distortion or None,
-        moving_vehicles=moving_vehicles, labels=labels,
+        moving_vehicles=moving_vehicles, labels=labels, threads=threads,
     )
     elapsed = time.perf_counter() - start
     size = sum(p.stat().st_size for p in (path / "velodyne").glob("*.bin"))

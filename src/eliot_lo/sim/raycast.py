@@ -6,19 +6,52 @@ with ``t = inf`` and ``prim = -1`` for a miss (and for hits beyond ``max_distanc
 is in units of the direction's length
 (directions are unit vectors here) and ``normal`` is the unnormalised geometric normal.
 
-* ``embree``: Intel Embree 2 through the ``embreex`` wheel (the binding trimesh's
-  ``ray_pyembree`` uses), called directly to skip trimesh's per-call bookkeeping.
+* ``embree``: Intel Embree through the ``embreex`` wheel (the binding trimesh's
+  ``ray_pyembree`` uses), called directly to skip trimesh's per-call bookkeeping. embreex
+  casts one ray after the other with the GIL released, so a scan's rays are cast in
+  ``threads`` contiguous chunks on a shared thread pool (:func:`default_threads`: every
+  core, at most 8; chunks of at least :data:`MIN_RAYS_PER_THREAD` rays). Each ray's hit is
+  computed alone, so the result is the same bytes for any number of threads.
 * ``open3d``: ``open3d.t.geometry.RaycastingScene`` (Embree 3 inside Open3D); used only when
   asked for, with a clear error when Open3D is not installed.
 """
 
 from __future__ import annotations
 
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from eliot_lo.errors import EliotError
 
-__all__ = ["BACKENDS", "RayCaster", "check_backend", "make_raycaster"]
+__all__ = ["BACKENDS", "MIN_RAYS_PER_THREAD", "RayCaster", "check_backend", "default_threads", "make_raycaster"]
+
+#: fewest rays a thread casts (below it a chunk's hand-off costs more than it saves)
+MIN_RAYS_PER_THREAD = 4096
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def default_threads() -> int:
+    """Ray-casting threads when none are asked for: the cores this process may use, at most 8."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(8, cores))
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """The shared casting pool, grown to at least ``workers`` threads."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers < workers:
+            old, _POOL = _POOL, ThreadPoolExecutor(max_workers=workers, thread_name_prefix="eliot-raycast")
+            if old is not None:
+                old.shutdown(wait=False)
+        return _POOL
 
 
 class RayCaster:
@@ -41,7 +74,7 @@ class _EmptyCaster(RayCaster):
 class EmbreeCaster(RayCaster):
     """Closest hits with Embree (``embreex``); one scene, one triangle mesh."""
 
-    def __init__(self, triangles: np.ndarray):
+    def __init__(self, triangles: np.ndarray, threads: int = 1):
         try:
             from embreex import rtcore_scene
             from embreex.mesh_construction import TriangleMesh
@@ -50,28 +83,42 @@ class EmbreeCaster(RayCaster):
                 "the embree ray-casting backend needs embreex (pip install 'eliot-lo[sim]')"
             ) from None
         self.num_triangles = len(triangles)
+        self.threads = max(1, int(threads))
         self._scene = rtcore_scene.EmbreeScene()
         self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(triangles, dtype=np.float32))
+        # embreex builds the BVH on its first query: build it now, so that the chunks of a
+        # later cast never race to do it
+        self._run(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, 1.0]], np.float32), None)
+
+    def _run(self, origins: np.ndarray, directions: np.ndarray, dists: np.ndarray | None):
+        res = self._scene.run(origins, directions, dists=dists, output=1)
+        return res["tfar"], res["primID"], res["Ng"]
 
     def cast(self, origins, directions, max_distance=None):
+        origins = np.ascontiguousarray(origins, dtype=np.float32)
+        directions = np.ascontiguousarray(directions, dtype=np.float32)
+        n = len(origins)
         # a far limit lets Embree skip the geometry beyond it
-        dists = None if max_distance is None else np.full(len(origins), max_distance, np.float32)
-        res = self._scene.run(
-            np.ascontiguousarray(origins, dtype=np.float32),
-            np.ascontiguousarray(directions, dtype=np.float32),
-            dists=dists,
-            output=1,
-        )
-        prim = res["primID"]
-        t = res["tfar"]
+        dists = None if max_distance is None else np.full(n, max_distance, np.float32)
+        chunks = min(self.threads, n // MIN_RAYS_PER_THREAD)
+        if chunks <= 1:
+            t, prim, normal = self._run(origins, directions, dists)
+        else:
+            cuts = np.linspace(0, n, chunks + 1).astype(int)
+            jobs = [
+                _pool(chunks).submit(self._run, origins[a:b], directions[a:b], None if dists is None else dists[a:b])
+                for a, b in zip(cuts[:-1], cuts[1:])
+            ]
+            parts = [job.result() for job in jobs]
+            t, prim, normal = (np.concatenate(col) for col in zip(*parts))
         t = np.where(prim >= 0, t, np.float32(np.inf))
-        return t, prim, res["Ng"]
+        return t, prim, normal
 
 
 class Open3DCaster(RayCaster):
     """Closest hits with Open3D's ``RaycastingScene`` (optional dependency)."""
 
-    def __init__(self, triangles: np.ndarray):
+    def __init__(self, triangles: np.ndarray, threads: int = 1):  # Open3D picks its own threads
         try:
             import open3d as o3d
         except ImportError:
@@ -116,10 +163,11 @@ def check_backend(backend: str) -> None:
         ) from None
 
 
-def make_raycaster(triangles: np.ndarray, backend: str = "embree") -> RayCaster:
-    """Build the scene of ``triangles`` ``(F, 3, 3)`` for ``backend`` (``embree``/``open3d``)."""
+def make_raycaster(triangles: np.ndarray, backend: str = "embree", threads: int | None = None) -> RayCaster:
+    """Build the scene of ``triangles`` ``(F, 3, 3)`` for ``backend`` (``embree``/``open3d``),
+    casting on ``threads`` threads (default :func:`default_threads`)."""
     if backend not in BACKENDS:
         raise EliotError(f"unknown ray-casting backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if len(triangles) == 0:
         return _EmptyCaster()
-    return BACKENDS[backend](triangles)
+    return BACKENDS[backend](triangles, default_threads() if threads is None else threads)

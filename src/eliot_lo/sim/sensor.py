@@ -121,7 +121,7 @@ class LidarSensor:
         tables = (scene.albedo, scene.cls, scene.loss, scene.inst)
         veh = world.vehicles_at(time, T[:3, 3]) if time is not None else None
         if veh is not None:
-            caster = make_raycaster((veh[0] - scene.anchor).astype(np.float32), world.backend)
+            caster = make_raycaster((veh[0] - scene.anchor).astype(np.float32), world.backend, world.threads)
             t2, p2, n2 = caster.cast(origins, dirs, cfg.max_range)
             closer = t2 < t_hit
             t_hit = np.where(closer, t2, t_hit)

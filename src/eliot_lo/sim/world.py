@@ -29,7 +29,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.sim.config import SensorConfig, WorldConfig
 from eliot_lo.sim.layout import Layout, world_rng
 from eliot_lo.sim.meshing import MAX_OBJECT_REACH, TileMesher
-from eliot_lo.sim.raycast import RayCaster, check_backend, make_raycaster
+from eliot_lo.sim.raycast import RayCaster, check_backend, default_threads, make_raycaster
 from eliot_lo.sim.route import Route
 from eliot_lo.sim.vehicles import MovingVehicles
 
@@ -65,6 +65,7 @@ class StreetWorld:
         seed: int = 0,
         *,
         backend: str = "embree",
+        threads: int | None = None,
         tile_cache: int = 192,
     ):
         T = np.asarray(T_world_lidar, dtype=np.float64)
@@ -77,6 +78,9 @@ class StreetWorld:
         self.seed = int(seed)
         self.backend = backend
         check_backend(backend)  # fail before any work
+        if threads is not None and int(threads) < 1:
+            raise EliotError(f"threads must be >= 1, got {threads}")
+        self.threads = default_threads() if threads is None else int(threads)  # ray casting
         self.times = (np.arange(len(T)) / self.sensor.rate_hz if times is None
                       else np.asarray(times, dtype=np.float64))
         self.layout = Layout.build(T, self.times, self.sensor, self.config, self.seed)
@@ -141,7 +145,7 @@ class StreetWorld:
         tris = np.concatenate([m[0] for m in meshes])
         anchor = np.array([anchor_xy[0], anchor_xy[1], float(np.round(self.route.z.mean()))])
         scene = WindowScene(
-            caster=make_raycaster((tris - anchor).astype(np.float32), self.backend),
+            caster=make_raycaster((tris - anchor).astype(np.float32), self.backend, self.threads),
             anchor=anchor,
             albedo=np.concatenate([m[1] for m in meshes]),
             cls=np.concatenate([m[2] for m in meshes]),

@@ -58,6 +58,7 @@ class SequenceSimulator:
         motion_distortion: bool | None = None,
         moving_vehicles: bool | None = None,
         backend: str = "embree",
+        threads: int | None = None,
     ):
         T = np.asarray(T_world_lidar, dtype=np.float64)
         if T.ndim == 2 and T.shape == (4, 4):
@@ -83,7 +84,7 @@ class SequenceSimulator:
         self.times = times
         self.seed = int(seed)
         self.sensor_config = cfg
-        self.world = StreetWorld(T, times, cfg, world, seed=self.seed, backend=backend)
+        self.world = StreetWorld(T, times, cfg, world, seed=self.seed, backend=backend, threads=threads)
         self.sensor = LidarSensor(cfg)
 
     def __len__(self) -> int:
@@ -149,13 +150,15 @@ def simulate_sequence(
     moving_vehicles: bool | None = None,
     backend: str = "embree",
     labels: bool = False,
+    threads: int | None = None,
 ) -> Path:
     """Simulate scans along ``T_world_lidar`` ``(N, 4, 4)`` and write the KITTI layout.
 
     ``times`` defaults to the sensor's rate (10 Hz). ``sensor`` is a preset name (``hdl64``,
     ``vlp16``, ``hdl32``, ``os128``) or a :class:`SensorConfig`; ``azimuth_bins``,
     ``motion_distortion`` and ``moving_vehicles`` override the preset / world settings when
-    given. ``labels`` also writes SemanticKITTI ``labels/NNNNNN.label`` files (what each
+    given; ``threads``: ray-casting threads (default every core, at most 8; the files are
+    the same for any number). ``labels`` also writes SemanticKITTI ``labels/NNNNNN.label`` files (what each
     point hit, car instance ids). Same arguments and seed give byte-identical files. Refuses
     an existing non-empty sequence (or poses file) unless ``overwrite``. Returns the sequence
     folder ``ROOT/sequences/XX``.
@@ -177,6 +180,7 @@ def simulate_sequence(
     sim = SequenceSimulator(
         T_world_lidar, times, sensor=sensor, azimuth_bins=azimuth_bins, world=world, seed=seed,
         motion_distortion=motion_distortion, moving_vehicles=moving_vehicles, backend=backend,
+        threads=threads,
     )
     calib = kitti_calib_00_02()
     seq_parent = root / "sequences"
