@@ -121,6 +121,24 @@ def test_density_varies_along_the_route():
     assert share["urban_vegetation"] > 0.12 and share["open_vegetation"] > 0.08, share
 
 
+def test_fast_mesh_casts_the_same_hits_as_embreex(monkeypatch):
+    """The ctypes mesh path (raycast.FastMesh) loads here and gives exactly embreex's hits."""
+    from eliot_lo.sim import raycast
+
+    assert raycast.FastMesh.load() is not None  # the embreex wheel's Embree 4, as laid out
+    T, t = random_drive(3, seed=4)
+    sim = SequenceSimulator(T, t, azimuth_bins=512, seed=4)
+    tris = np.concatenate([sim.world.tile(i, j)[0] for i in (-1, 0) for j in (-1, 0)]).astype(np.float32)
+    dirs = sim.sensor.directions32
+    origins = np.broadcast_to(np.float32([0.0, 0.0, 1.8]), dirs.shape)
+    fast = raycast.make_raycaster(tris, threads=1).cast(origins, dirs, 120.0)
+    monkeypatch.setattr(raycast, "USE_FAST_MESH", False)
+    slow = raycast.make_raycaster(tris, threads=1).cast(origins, dirs, 120.0)
+    assert (fast[1] >= 0).mean() > 0.5  # most rays hit something
+    for a, b in zip(fast, slow):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_tree_crowns_let_part_of_the_rays_through():
     from eliot_lo.sim.raycast import make_raycaster
     from eliot_lo.sim.templates import _leaf_templates

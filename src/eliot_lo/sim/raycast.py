@@ -12,30 +12,61 @@ is in units of the direction's length
   ``threads`` contiguous chunks on a shared thread pool (:func:`default_threads`: every
   core, at most 8; chunks of at least :data:`MIN_RAYS_PER_THREAD` rays). Each ray's hit is
   computed alone, so the result is the same bytes for any number of threads.
+  embreex copies a mesh into Embree one vertex coordinate at a time through Python
+  indexing (~0.3 s for the 150k triangles of a street window, ten times Embree's BVH
+  build); :class:`FastMesh` hands the same triangles to the same Embree library with one
+  copy through ``ctypes`` (what embreex does, in C), then embreex casts as before: the hits
+  are the same bytes (a test holds both paths equal). It is used only where it finds the
+  library embreex loaded and embreex's scene object laid out as it expects (checked on
+  every load); else embreex builds the mesh itself.
 * ``open3d``: ``open3d.t.geometry.RaycastingScene`` (Embree 3 inside Open3D); used only when
   asked for, with a clear error when Open3D is not installed.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
 from eliot_lo.errors import EliotError
 
-__all__ = ["BACKENDS", "MIN_RAYS_PER_THREAD", "RayCaster", "check_backend", "default_threads", "make_raycaster"]
+__all__ = [
+    "BACKENDS",
+    "MIN_RAYS_PER_THREAD",
+    "RayCaster",
+    "check_backend",
+    "default_threads",
+    "make_raycaster",
+    "set_default_threads",
+]
 
 #: fewest rays a thread casts (below it a chunk's hand-off costs more than it saves)
 MIN_RAYS_PER_THREAD = 4096
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
+_DEFAULT_THREADS: int | None = None  # set_default_threads; None: from the cores
+
+
+def set_default_threads(threads: int | None) -> None:
+    """Set the ray-casting threads of every later world that asks for none (as
+    ``torch.set_num_threads``); ``None`` restores the default of :func:`default_threads`."""
+    global _DEFAULT_THREADS
+    if threads is not None and int(threads) < 1:
+        raise EliotError(f"threads must be >= 1, got {threads}")
+    _DEFAULT_THREADS = None if threads is None else int(threads)
 
 
 def default_threads() -> int:
-    """Ray-casting threads when none are asked for: the cores this process may use, at most 8."""
+    """Ray-casting threads when none are asked for: :func:`set_default_threads`'s, else the
+    cores this process may use, at most 8."""
+    if _DEFAULT_THREADS is not None:
+        return _DEFAULT_THREADS
     try:
         cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # pragma: no cover - not on Linux
@@ -71,6 +102,97 @@ class _EmptyCaster(RayCaster):
         return np.full(n, np.inf, np.float32), np.full(n, -1, np.int32), np.zeros((n, 3), np.float32)
 
 
+class FastMesh:
+    """Attach a triangle soup to an embreex scene with one memory copy, via ``ctypes`` into
+    the Embree 4 library that embreex itself loaded (``embreex.libs``).
+
+    It does what embreex's ``TriangleMesh`` does (a triangle geometry with a float3 vertex
+    buffer of three vertices per triangle and a uint3 index buffer ``0, 1, 2, ...``,
+    committed and attached to the scene), without its per-coordinate Python indexing.
+    :meth:`load` returns ``None`` (and embreex builds meshes itself) unless the library is
+    found, is Embree 4, and an ``EmbreeScene`` holds its ``RTCScene`` handle right before its
+    public ``is_committed`` field (probed on a fresh scene).
+    """
+
+    _TRIANGLE, _INDEX, _VERTEX = 0, 0, 1  # RTC_GEOMETRY_TYPE_TRIANGLE, RTC_BUFFER_TYPE_*
+    _FLOAT3, _UINT3 = 0x9003, 0x5003  # RTC_FORMAT_*
+
+    def __init__(self, lib: ctypes.CDLL, handle_offset: int):
+        self.lib = lib
+        self.handle_offset = handle_offset
+
+    @staticmethod
+    @lru_cache(maxsize=1)
+    def load() -> FastMesh | None:
+        try:
+            import embreex
+            from embreex import rtcore_scene
+
+            found = sorted((Path(embreex.__file__).parent.parent / "embreex.libs").glob("libembree4*.so*"))
+            if not found:
+                return None
+            lib = ctypes.CDLL(str(found[0]))  # the copy embreex loaded: dlopen returns it
+            vp = ctypes.c_void_p
+            for name, res, args in (
+                ("rtcGetSceneDevice", vp, [vp]), ("rtcReleaseDevice", None, [vp]),
+                ("rtcGetDeviceProperty", ctypes.c_ssize_t, [vp, ctypes.c_int]),
+                ("rtcGetDeviceError", ctypes.c_int, [vp]),
+                ("rtcNewGeometry", vp, [vp, ctypes.c_int]),
+                ("rtcSetNewGeometryBuffer", vp, [vp, ctypes.c_int, ctypes.c_uint, ctypes.c_int, ctypes.c_size_t,
+                                                 ctypes.c_size_t]),
+                ("rtcCommitGeometry", None, [vp]), ("rtcReleaseGeometry", None, [vp]),
+                ("rtcAttachGeometry", ctypes.c_uint, [vp, vp]),
+            ):  # fmt: skip
+                fn = getattr(lib, name)
+                fn.restype, fn.argtypes = res, args
+            probe = rtcore_scene.EmbreeScene()
+            for offset in (24, 32):  # is_committed after PyObject_HEAD + the handle (+ a vtable)
+                probe.is_committed = 0x5EED
+                hit = ctypes.c_int.from_address(id(probe) + offset).value == 0x5EED
+                probe.is_committed = 0
+                if hit and ctypes.c_int.from_address(id(probe) + offset).value == 0:
+                    fast = FastMesh(lib, offset - ctypes.sizeof(ctypes.c_void_p))
+                    device = lib.rtcGetSceneDevice(fast.handle(probe))
+                    major = lib.rtcGetDeviceProperty(device, 1) if device else 0  # VERSION_MAJOR
+                    if device:
+                        lib.rtcReleaseDevice(device)
+                    return fast if major == 4 else None
+            return None
+        except Exception:  # pragma: no cover - any surprise: embreex builds the meshes
+            return None
+
+    def handle(self, scene) -> int:
+        """The ``RTCScene`` of an embreex ``EmbreeScene``."""
+        return ctypes.c_void_p.from_address(id(scene) + self.handle_offset).value
+
+    def attach(self, scene, triangles: np.ndarray) -> None:
+        """Add ``triangles`` ``(F, 3, 3)`` to the (not yet committed) embreex ``scene``."""
+        lib = self.lib
+        verts = np.ascontiguousarray(triangles, dtype=np.float32).reshape(-1, 3)
+        nt = len(verts) // 3
+        index = np.arange(3 * nt, dtype=np.uint32)
+        handle = self.handle(scene)
+        device = lib.rtcGetSceneDevice(handle)
+        try:
+            geom = lib.rtcNewGeometry(device, self._TRIANGLE)
+            dst = lib.rtcSetNewGeometryBuffer(geom, self._VERTEX, 0, self._FLOAT3, 12, 3 * nt)
+            ctypes.memmove(dst, verts.ctypes.data, verts.nbytes)
+            dst = lib.rtcSetNewGeometryBuffer(geom, self._INDEX, 0, self._UINT3, 12, nt)
+            ctypes.memmove(dst, index.ctypes.data, index.nbytes)
+            lib.rtcCommitGeometry(geom)
+            lib.rtcAttachGeometry(handle, geom)
+            lib.rtcReleaseGeometry(geom)
+            code = lib.rtcGetDeviceError(device)
+        finally:
+            lib.rtcReleaseDevice(device)
+        if code:  # pragma: no cover - Embree refused the mesh
+            raise EliotError(f"Embree could not build the ray-casting mesh (error {code})")
+
+
+#: build meshes with :class:`FastMesh` where it loads (tests set it False to compare paths)
+USE_FAST_MESH = True
+
+
 class EmbreeCaster(RayCaster):
     """Closest hits with Embree (``embreex``); one scene, one triangle mesh."""
 
@@ -85,7 +207,11 @@ class EmbreeCaster(RayCaster):
         self.num_triangles = len(triangles)
         self.threads = max(1, int(threads))
         self._scene = rtcore_scene.EmbreeScene()
-        self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(triangles, dtype=np.float32))
+        fast = FastMesh.load() if USE_FAST_MESH else None
+        if fast is not None:
+            fast.attach(self._scene, triangles)
+        else:
+            self._mesh = TriangleMesh(self._scene, np.ascontiguousarray(triangles, dtype=np.float32))
         # embreex builds the BVH on its first query: build it now, so that the chunks of a
         # later cast never race to do it
         self._run(np.zeros((1, 3), np.float32), np.array([[0.0, 0.0, 1.0]], np.float32), None)
