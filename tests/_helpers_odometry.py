@@ -1,38 +1,11 @@
-"""Shared pieces of the odometry tests: a cheap structured world, tiny ELiOT weights, and a
-short simulated KITTI-layout sequence."""
+"""Shared pieces of the odometry tests: tiny ELiOT weights and a short simulated KITTI-layout
+sequence (the drives of the test street are ``_helpers_street.street_drive``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
-
-from eliot_lo.core.geometry import inverse, make_se3, rot_z, transform_points
-
-
-def box_world(seed: int = 0) -> np.ndarray:
-    """A street-like point set in the world frame: ground, two facades, 40 posts. (N, 4)."""
-    rng = np.random.default_rng(seed)
-    parts = [
-        np.column_stack([rng.uniform(-40, 60, 12000), rng.uniform(-30, 30, 12000), np.full(12000, -1.7)]),
-        np.column_stack([rng.uniform(-40, 60, 5000), np.full(5000, 9.0), rng.uniform(-1.7, 4, 5000)]),
-        np.column_stack([rng.uniform(-40, 60, 5000), np.full(5000, -11.0), rng.uniform(-1.7, 4, 5000)]),
-    ]
-    for c in np.column_stack([rng.uniform(-35, 55, 40), rng.uniform(-9, 7, 40)]):
-        parts.append(np.column_stack([c[0] + rng.uniform(-0.3, 0.3, 150), c[1] + rng.uniform(-0.3, 0.3, 150),
-                                      rng.uniform(-1.7, 2.5, 150)]))
-    xyz = np.vstack(parts)
-    xyz[:, 2] += rng.normal(0, 0.005, len(xyz))
-    return np.column_stack([xyz, rng.uniform(0, 1, len(xyz))]).astype(np.float32)
-
-
-def box_world_scans(n: int, *, step: float = 0.8, yaw: float = 0.01, seed: int = 0):
-    """``n`` scans of :func:`box_world` seen from a drive along x -> (T_world_lidar (n,4,4), scans)."""
-    world = box_world(seed)
-    poses = np.stack([make_se3(rot_z(yaw * k), [step * k, 0.03 * k, 0.0]) for k in range(n)])
-    scans = [transform_points(inverse(T), world).astype(np.float32) for T in poses]
-    return poses, scans
 
 
 def tiny_weights(path: Path, **overrides) -> Path:

@@ -3,7 +3,7 @@
 ``make_sequence`` writes ``ROOT/sequences/XX/{velodyne,times.txt,calib.txt}`` and
 ``ROOT/poses/XX.txt`` (camera frame, as KITTI). With ``simulated=True`` it runs
 ``eliot_lo.sim.simulate_sequence`` (ray-cast HDL-64 scans) on a random drive; otherwise it
-scans a fixed synthetic street (ground, two facades, poles, boxes) from the trajectory: every
+scans the test street (``_helpers_street.street_world``) from the trajectory: every
 scan holds the world points within range, in the LiDAR frame, so consecutive scans overlap
 as real ones do and their relative motion is learnable.
 """
@@ -17,6 +17,8 @@ import numpy as np
 from eliot_lo.core.geometry import inverse, make_se3, rot_z, transform_points
 from eliot_lo.io.kitti import KittiCalib, lidar_to_camera, write_calib, write_poses, write_times, write_velodyne_bin
 
+from _helpers_street import street_world
+
 # KITTI 00-02 Tr (velodyne -> cam0), rounded: a non-trivial camera/LiDAR extrinsic.
 TR = np.array(
     [[4.276802e-04, -9.999672e-01, -8.084491e-03, -1.198459e-02],
@@ -24,27 +26,6 @@ TR = np.array(
      [9.999738e-01, 4.859485e-04, -7.206933e-03, -2.921968e-01],
      [0.0, 0.0, 0.0, 1.0]]
 )
-
-
-def synthetic_world(seed: int = 7, length: float = 120.0) -> np.ndarray:
-    """Static world points (x, y, z, intensity) along a street in +x."""
-    rng = np.random.default_rng(seed)
-    parts = []
-    g = rng.uniform([-20, -12], [length + 20, 12], size=(30000, 2))
-    parts.append(np.c_[g, -1.7 + 0.02 * rng.normal(size=len(g)), np.full(len(g), 0.2)])
-    for y in (-9.0, 9.0):
-        w = rng.uniform([-20, 0], [length + 20, 8], size=(20000, 2))
-        x = w[:, 0]
-        # facades with bays so that motion along the street is observable
-        yy = y + np.sign(y) * 1.5 * (np.sin(x / 3.0) > 0.6)
-        parts.append(np.c_[x, yy, -1.7 + w[:, 1], 0.5 + 0.3 * np.sin(x)])
-    for _ in range(80):
-        c = rng.uniform([-10, -8], [length + 10, 8])
-        h = rng.uniform(1, 5)
-        p = rng.normal(size=(150, 3)) * [0.3, 0.3, 0] + [c[0], c[1], 0]
-        p[:, 2] = rng.uniform(-1.7, -1.7 + h, size=150)
-        parts.append(np.c_[p, np.full(150, rng.uniform(0.1, 0.9))])
-    return np.concatenate(parts).astype(np.float32)
 
 
 def random_trajectory(n: int, seed: int = 0, speed: tuple[float, float] = (0.6, 1.4)) -> np.ndarray:
@@ -89,7 +70,7 @@ def make_sequence(
         T, times = load_trajectory("random", frames=f"0:{n_frames}", seed=seed)
         simulate_sequence(root, seq, T, times, sensor="hdl64", azimuth_bins=azimuth_bins, seed=seed)
         return root
-    world = synthetic_world()
+    world = street_world(7, x_range=(-20.0, 140.0))
     T = random_trajectory(n_frames, seed=seed)
     rng = np.random.default_rng(seed + 100)
     scans = []

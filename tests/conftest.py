@@ -26,13 +26,19 @@ def rng() -> np.random.Generator:
 
 @pytest.fixture(autouse=True, scope="session")
 def _single_torch_thread():
-    """One intra-op thread per test process: CPU tests stay fast and repeatable on 2 cores."""
+    """One intra-op (and one ray-casting) thread per test process: the suite runs a process
+    per core, so CPU tests stay fast and repeatable on 2 cores."""
+    from eliot_lo.sim.raycast import set_default_threads
+
+    set_default_threads(1)
     try:
         import torch
     except ImportError:  # pragma: no cover
         yield
+        set_default_threads(None)
         return
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+    set_default_threads(None)

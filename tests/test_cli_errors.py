@@ -15,7 +15,8 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.kitti import write_poses
 from eliot_lo.io.scans import write_pcd
 
-from _helpers_odometry import box_world_scans, tiny_weights
+from _helpers_odometry import tiny_weights
+from _helpers_street import street_drive
 
 
 def run(capsys, *args) -> tuple[int, str]:
@@ -46,7 +47,7 @@ def a_file(tmp_path) -> Path:
 @pytest.fixture(scope="module")
 def scan_folder(tmp_path_factory) -> Path:
     """Four scans of a small street (a few thousand points each), no ground truth."""
-    _, scans = box_world_scans(4)
+    _, scans = street_drive(4)
     folder = tmp_path_factory.mktemp("scans")
     for k, s in enumerate(scans):
         write_pcd(folder / f"{k:04d}.pcd", s[::8])
@@ -176,7 +177,7 @@ def test_evaluate_duplicate_sequence_files(capsys, tmp_path):
 
 
 def test_attention_empty_scan_names_the_file(capsys, tmp_path):
-    _, scans = box_world_scans(3)
+    _, scans = street_drive(3)
     folder = tmp_path / "scans"
     for k, s in enumerate(scans):
         if k == 1:

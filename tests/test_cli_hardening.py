@@ -23,7 +23,7 @@ from eliot_lo.cli import main
 from eliot_lo.io.kitti import read_poses, write_velodyne_bin
 from eliot_lo.io.scans import write_pcd
 
-from _helpers_odometry import box_world_scans
+from _helpers_street import street_drive
 from _helpers_train import make_sequence
 
 
@@ -60,7 +60,7 @@ def kitti_root(tmp_path_factory) -> Path:
 
 
 def good_scans(folder: Path, n: int, *, step: int = 8) -> list[Path]:
-    _, scans = box_world_scans(n)
+    _, scans = street_drive(n)
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for k, s in enumerate(scans):

@@ -1,7 +1,7 @@
 """CLI smoke matrix (as evo's): ``eliot odometry`` over every input format the CLI opens x
 plain / config-file / learned settings. Each run must exit 0 and write one pose per scan,
 and the classic runs must track the known drive. The scans are one cheap structured world
-seen along a known trajectory (``box_world_scans``)."""
+seen along a known trajectory (``street_drive``)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ from eliot_lo.io.kitti import read_poses
 from eliot_lo.io.rosbag import write_pointcloud2_bag
 from eliot_lo.io.scans import write_pcd, write_ply
 
-from _helpers_odometry import box_world_scans, tiny_weights
+from _helpers_odometry import tiny_weights
+from _helpers_street import street_drive
 from _helpers_train import _write_layout
 
 N = 4
@@ -26,7 +27,7 @@ SETTINGS = ["gicp", "gicp_config", "eliot"]
 
 @pytest.fixture(scope="module")
 def drive():
-    poses, scans = box_world_scans(N)
+    poses, scans = street_drive(N)
     return poses, [s[::4].copy() for s in scans]  # a quarter of the points: fast, still registrable
 
 

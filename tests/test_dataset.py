@@ -23,7 +23,7 @@ from eliot_lo.io.kitti import KittiSequence, read_poses
 from eliot_lo.io.rosbag import RosbagDataset, write_pointcloud2_bag
 from eliot_lo.io.scans import ScanFolder, write_pcd
 
-from _helpers_odometry import box_world_scans
+from _helpers_street import street_drive
 from _helpers_train import TR, _write_layout
 
 N = 4
@@ -31,7 +31,7 @@ N = 4
 
 @pytest.fixture(scope="module")
 def drive():
-    poses, scans = box_world_scans(N)
+    poses, scans = street_drive(N)
     return poses, [s[::4].copy() for s in scans]
 
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from _helpers_model import rigid_pairs, scene_cloud
+from _helpers_model import rigid_pairs
+from _helpers_street import street_cloud
 from eliot_lo.core import geometry as G
 from eliot_lo.errors import EliotError
 from eliot_lo.model import (
@@ -41,8 +42,8 @@ def small_model() -> ELiOT:
 
 
 def _clouds(rng, b=2, n=256) -> tuple[torch.Tensor, torch.Tensor]:
-    p = torch.from_numpy(np.stack([scene_cloud(rng, n) for _ in range(b)]))
-    q = torch.from_numpy(np.stack([scene_cloud(rng, n) for _ in range(b)]))
+    p = torch.from_numpy(np.stack([street_cloud(rng, n) for _ in range(b)]))
+    q = torch.from_numpy(np.stack([street_cloud(rng, n) for _ in range(b)]))
     return p, q
 
 
@@ -134,7 +135,7 @@ def test_kitti_preset_builds_with_paper_shapes(rng):
     assert model.encoder.layers[0].attn.heads == 4 and model.decoder.layers[0].cross_attn.heads == 2
     assert model.encoder.layers[0].ffn[0].out_features == 16
     assert 3.5e6 < sum(p.numel() for p in model.parameters()) < 4.5e6
-    cloud = torch.from_numpy(scene_cloud(rng, 1500))[None]
+    cloud = torch.from_numpy(street_cloud(rng, 1500))[None]
     with torch.no_grad():
         out = model(cloud, cloud, return_attention=True)
     assert out["dq"].shape == (1, 8) and out["attention"].shape == (1, 1024, 1024)
@@ -179,7 +180,7 @@ def test_reference_backend_gives_the_same_network_output(small_model, rng):
     p, q = _clouds(rng, b=2)
     # sparse scans padded by prepare_scan: repeated points (20 < n_key: exhausted; 100: ties)
     padded = torch.from_numpy(
-        np.stack([prepare_scan(scene_cloud(rng, n), 256, seed=n) for n in (20, 100)])
+        np.stack([prepare_scan(street_cloud(rng, n), 256, seed=n) for n in (20, 100)])
     )
     ref = build_model(small_cfg(set_abstraction={"backend": "reference"})).eval()
     ref.load_state_dict(small_model.state_dict())
@@ -191,7 +192,7 @@ def test_reference_backend_gives_the_same_network_output(small_model, rng):
 
 
 def test_cached_sequential_path_equals_uncached(small_model, rng):
-    scans = torch.from_numpy(np.stack([scene_cloud(rng, 256) for _ in range(4)]))
+    scans = torch.from_numpy(np.stack([street_cloud(rng, 256) for _ in range(4)]))
     with torch.no_grad():
         uncached = [small_model(scans[k : k + 1], scans[k + 1 : k + 2])["dq"] for k in range(3)]
         feats = [small_model.encode(scans[k]) for k in range(4)]  # one encode per frame
@@ -213,7 +214,7 @@ def pc_model() -> ELiOT:
 
 
 def test_p_keypoints_cached_sequential_path_equals_uncached(pc_model, small_model, rng):
-    scans = torch.from_numpy(np.stack([scene_cloud(rng, 256) for _ in range(4)]))
+    scans = torch.from_numpy(np.stack([street_cloud(rng, 256) for _ in range(4)]))
     with torch.no_grad():
         uncached = [pc_model(scans[k : k + 1], scans[k + 1 : k + 2])["dq"] for k in range(3)]
         feats = [pc_model.encode(scans[k]) for k in range(4)]
@@ -236,8 +237,8 @@ def test_p_keypoints_cached_sequential_path_equals_uncached(pc_model, small_mode
 def test_p_keypoints_groups_q_around_p_keypoints(pc_model, rng):
     """Q = P reordered plus far points (which change Q's own FPS keypoints but no ball around
     a p_i): g_i = f_i exactly; Q = P moved: the balls around p_i see other points."""
-    cloud = torch.from_numpy(scene_cloud(rng, 256))[None]
-    far = torch.from_numpy(scene_cloud(rng, 64))[None] + torch.tensor([100.0, 0, 0, 0])
+    cloud = torch.from_numpy(street_cloud(rng, 256))[None]
+    far = torch.from_numpy(street_cloud(rng, 64))[None] + torch.tensor([100.0, 0, 0, 0])
     moved = cloud.clone()
     moved[..., 0] += 1.5
     with torch.no_grad():
@@ -271,7 +272,7 @@ def test_p_keypoints_needs_q_points_and_trains(pc_model, small_model, rng):
 
 
 def test_bad_input_is_defined(small_model, rng):
-    tiny = torch.from_numpy(scene_cloud(rng, 5))[None]  # fewer points than n_key and nsample
+    tiny = torch.from_numpy(street_cloud(rng, 5))[None]  # fewer points than n_key and nsample
     with torch.no_grad():
         out = small_model(tiny, tiny)
     assert torch.isfinite(out["dq"]).all()
@@ -373,7 +374,7 @@ def test_gpu_path_equals_cpu(small_model, rng):
 
 
 def test_prepare_scan(rng):
-    pts = scene_cloud(rng, 1000)
+    pts = street_cloud(rng, 1000)
     pts[:10, 0] = np.nan
     pts[10:20, 2] = np.inf
     out = prepare_scan(pts, 500, seed=0)
@@ -399,7 +400,7 @@ def test_prepare_scan(rng):
 
 def test_ground_aware_budget(rng):
     """ground_share caps the share of points below ground_z; the rest comes from above."""
-    pts = scene_cloud(rng, 4000)  # half of it ground at z = -1.7
+    pts = street_cloud(rng, 4000)  # half of it ground at z = -1.7
     low = pts[:, 2] < -1.2
     out = prepare_scan(pts, 1000, seed=0, ground_share=0.2)
     assert len(np.unique(out, axis=0)) == 1000

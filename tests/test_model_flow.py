@@ -88,16 +88,16 @@ def test_chunked_inference_equals_one_pass(flow_model, rng, monkeypatch):
 
 
 def test_flow_model_fits_rigid_pairs(rng):
-    """A few hundred steps on 8 rigid pairs: the Kabsch pose comes within a few cm."""
+    """100 steps on 4 rigid pairs: the Kabsch pose comes within 2 cm (untrained: 18-35 cm)."""
     from eliot_lo.train.module import correspondence_loss
     from eliot_lo.model.losses import dual_quat_loss
 
     torch.manual_seed(0)
     model = build_model(load_model_config("small_flow", **FLOW_TINY)).train()
-    p, q, dq_gt, T = rigid_pairs(rng, 8, 512)
+    p, q, dq_gt, T = rigid_pairs(rng, 4, 512)
     T_t = torch.from_numpy(T).float()
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
-    for _ in range(150):
+    for _ in range(100):
         out = model(p, q)
         loss = dual_quat_loss(out["dq"], dq_gt, w_r=10.0)["loss"]
         loss = loss + correspondence_loss(out["q_hat"], out["keypoints_p"], out["valid"], T_t, 1.0)
@@ -109,7 +109,7 @@ def test_flow_model_fits_rigid_pairs(rng):
     with torch.no_grad():
         T_pred = dual_quat_to_matrix(model(p, q)["dq"]).double().numpy()
     err = np.linalg.norm(T_pred[:, :3, 3] - T[:, :3, 3], axis=1)
-    assert err.max() < 0.05, err
+    assert err.max() < 0.02, err
 
 
 @pytest.mark.parametrize(

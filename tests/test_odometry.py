@@ -16,7 +16,8 @@ from eliot_lo.core.geometry import (
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry import METHODS, make_estimator
 
-from _helpers_odometry import box_world_scans, sim_root, tiny_weights  # noqa: F401 (fixture)
+from _helpers_odometry import sim_root, tiny_weights  # noqa: F401 (fixture)
+from _helpers_street import street_drive
 
 CLASSIC = ["icp_pt2pt", "icp_pt2pl", "gicp", "kiss_icp"]
 LEARNED = ["eliot", "eliot_gicp"]
@@ -29,7 +30,7 @@ def weights(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def drive():
-    return box_world_scans(5)
+    return street_drive(5)
 
 
 def _make(method, weights):
@@ -320,7 +321,7 @@ def test_open3d_backend_is_optional():
         with pytest.raises(EliotError, match=r"open3d.*pip install"):
             make_estimator("icp_pt2pl", backend="open3d")
     else:  # pragma: no cover - only where open3d is installed
-        poses, scans = box_world_scans(3)
+        poses, scans = street_drive(3)
         est = make_estimator("icp_pt2pl", backend="open3d")
         for s in scans:
             est.register_frame(s)

@@ -10,7 +10,7 @@ import pytest
 from eliot_lo.errors import EliotError
 from eliot_lo.io.rosbag import RosbagDataset, pointcloud2_to_xyzi, write_pointcloud2_bag
 
-from _helpers_odometry import box_world_scans
+from _helpers_street import street_drive
 
 
 def _field(name, offset, datatype, count=1):
@@ -92,7 +92,7 @@ def test_odometry_on_a_bag(tmp_path, version):
     from eliot_lo.io.dataset import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
 
-    poses, scans = box_world_scans(6)
+    poses, scans = street_drive(6)
     path = tmp_path / ("drive.bag" if version == 1 else "drive")
     write_pointcloud2_bag(path, scans, [10 + 0.1 * k for k in range(6)], version=version)
     ds = open_dataset(path)
@@ -136,7 +136,7 @@ def test_garbage_bag_is_one_line_naming_the_file(tmp_path, capsys, make, reason)
 
 
 def test_bag_clouds_without_intensity_warn_once(tmp_path):
-    poses, scans = box_world_scans(3)
+    poses, scans = street_drive(3)
     path = tmp_path / "drive"
     write_pointcloud2_bag(path, [s[::20] for s in scans], version=2)
     with RosbagDataset(path) as bag:
