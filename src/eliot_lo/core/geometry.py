@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = [
     "make_se3",
+    "to_4x4",
     "inverse",
     "compose",
     "relative",
@@ -72,6 +73,16 @@ def make_se3(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.nda
     T[..., :3, 3] = t
     T[..., 3, 3] = 1.0
     return T
+
+
+def to_4x4(T: np.ndarray) -> np.ndarray:
+    """``(..., 3, 4)`` rigid transforms completed with the row ``[0, 0, 0, 1]`` (float64);
+    ``(..., 4, 4)`` pass through (as float64). The one completion (KITTI text, metrics)."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape[-2:] != (3, 4):
+        return T
+    bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (*T.shape[:-2], 1, 4))
+    return np.concatenate([T, bottom], axis=-2)
 
 
 def inverse(T: np.ndarray) -> np.ndarray:

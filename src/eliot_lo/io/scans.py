@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Iterator
 from functools import cached_property
 from pathlib import Path
 from typing import Literal
@@ -105,6 +106,20 @@ def structured_to_xyzi(
 # --------------------------------------------------------------------------- PCD
 
 
+def _header_lines(raw: bytes, path: Path, missing: str) -> Iterator[tuple[int, str, int]]:
+    """``(line number, stripped text, offset after the line)`` of each line of a PCD / PLY
+    header in ``raw``; :class:`EliotError` ``missing`` (naming the line after the last) when
+    the file ends first. The caller stops at its header's last line."""
+    pos = lineno = 0
+    while True:
+        end = raw.find(b"\n", pos)
+        if end < 0:
+            raise EliotError(missing, path=path, line=lineno + 1)
+        lineno += 1
+        yield lineno, raw[pos:end].decode("ascii", errors="replace").strip(), end + 1
+        pos = end + 1
+
+
 def read_pcd(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
     """Read a PCD file -> ``(N, 4)`` float32 (x, y, z, intensity); see the module docs."""
     path = Path(path)
@@ -112,15 +127,7 @@ def read_pcd(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
         raise EliotError("scan not found", path=path)
     raw = path.read_bytes()
     header: dict[str, list[str]] = {}
-    pos = 0
-    lineno = 0
-    while True:
-        end = raw.find(b"\n", pos)
-        if end < 0:
-            raise EliotError("PCD header has no DATA line", path=path, line=lineno + 1)
-        lineno += 1
-        line = raw[pos:end].decode("ascii", errors="replace").strip()
-        pos = end + 1
+    for _, line, pos in _header_lines(raw, path, "PCD header has no DATA line"):
         if not line or line.startswith("#"):
             continue
         key, *vals = line.split()
@@ -217,15 +224,7 @@ def read_ply(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
         raise EliotError("not a PLY file (no 'ply' magic)", path=path, line=1)
     fmt = None
     elements: list[tuple[str, int, list[tuple[str, str]], bool]] = []  # name, count, props, has_list
-    pos = 0
-    lineno = 0
-    while True:
-        end = raw.find(b"\n", pos)
-        if end < 0:
-            raise EliotError("PLY header has no end_header", path=path, line=lineno + 1)
-        lineno += 1
-        line = raw[pos:end].decode("ascii", errors="replace").strip()
-        pos = end + 1
+    for lineno, line, pos in _header_lines(raw, path, "PLY header has no end_header"):
         tok = line.split()
         if not tok or tok[0] in ("comment", "obj_info", "ply"):
             continue

@@ -8,7 +8,8 @@ naming the file and the 1-based line. Parsed rows keep the line they came from
 names the line too without reading the file again. Blank lines are skipped.
 
 The writers format with :func:`format_rows` and validate pose arrays with
-:func:`check_poses`; :func:`to_4x4` is the one ``(..., 3, 4) -> (..., 4, 4)`` completion.
+:func:`check_poses`; :func:`to_4x4` (from :mod:`eliot_lo.core.geometry`) is the one
+``(..., 3, 4) -> (..., 4, 4)`` completion.
 The files themselves are written by :mod:`eliot_lo.io.atomic`.
 """
 
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eliot_lo.core.geometry import to_4x4  # re-exported: the one completion lives in core
 from eliot_lo.errors import EliotError
 
 __all__ = [
@@ -148,16 +150,6 @@ def format_rows(rows: np.ndarray, fmt: str = "%.12e") -> str:
     rows = np.atleast_2d(rows)
     line = " ".join([fmt] * rows.shape[1])
     return "".join(line % tuple(r) + "\n" for r in rows)
-
-
-def to_4x4(T: np.ndarray) -> np.ndarray:
-    """``(..., 3, 4)`` rigid transforms completed with the row ``[0, 0, 0, 1]`` (float64);
-    ``(..., 4, 4)`` pass through (as float64)."""
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape[-2:] != (3, 4):
-        return T
-    bottom = np.broadcast_to([0.0, 0.0, 0.0, 1.0], (*T.shape[:-2], 1, 4))
-    return np.concatenate([T, bottom], axis=-2)
 
 
 def check_poses(poses: np.ndarray, path: str | Path) -> np.ndarray:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from eliot_lo.core.geometry import to_4x4
 from eliot_lo.errors import EliotError
 
 __all__ = ["validate_poses", "find_invalid_pose", "validate_pose_pair"]
@@ -23,9 +24,7 @@ def validate_poses(poses: np.ndarray, name: str = "trajectory") -> np.ndarray:
     P = np.asarray(poses, dtype=np.float64)
     if P.ndim != 3 or P.shape[1:] not in ((4, 4), (3, 4)):
         raise EliotError(f"{name} poses must have shape (N, 4, 4), got {P.shape}")
-    if P.shape[1:] == (3, 4):
-        bottom = np.broadcast_to([[[0.0, 0.0, 0.0, 1.0]]], (len(P), 1, 4))
-        P = np.concatenate([P, bottom], axis=1)
+    P = to_4x4(P)
     bad = find_invalid_pose(P)
     if bad is not None:
         raise EliotError(f"{name} pose {bad[0]} {bad[1]}")
