@@ -123,9 +123,15 @@ def test_density_varies_along_the_route():
 
 def test_fast_mesh_casts_the_same_hits_as_embreex(monkeypatch):
     """The ctypes mesh path (raycast.FastMesh) loads here and gives exactly embreex's hits."""
+    from pathlib import Path
+
+    import embreex
+
     from eliot_lo.sim import raycast
 
-    assert raycast.FastMesh.load() is not None  # the embreex wheel's Embree 4, as laid out
+    if not list((Path(embreex.__file__).parent.parent / "embreex.libs").glob("libembree4*.so*")):
+        pytest.skip("this embreex wheel ships no libembree4 beside it (not the Linux wheel)")
+    assert raycast.FastMesh.load() is not None  # the Linux wheel's Embree 4, as laid out
     T, t = random_drive(3, seed=4)
     sim = SequenceSimulator(T, t, azimuth_bins=512, seed=4)
     tris = np.concatenate([sim.world.tile(i, j)[0] for i in (-1, 0) for j in (-1, 0)]).astype(np.float32)
