@@ -151,12 +151,12 @@ class InMemoryDataset(ScanDataset):
         self.scans = scans
         n = len(scans)
         self.sequence_id = str(sequence_id)
-        self._timestamps = None if timestamps is None else self._per_scan(timestamps, (n,), "timestamps")
-        self.gt_poses = None if gt_poses is None else self._per_scan(gt_poses, (n, 4, 4), "ground-truth poses")
-        self._Tr = None if T_cam0_lidar is None else self._per_scan(T_cam0_lidar, (4, 4), "T_cam0_lidar")
+        self._timestamps = None if timestamps is None else self._checked(timestamps, (n,), "timestamps")
+        self.gt_poses = None if gt_poses is None else self._checked(gt_poses, (n, 4, 4), "ground-truth poses")
+        self._Tr = None if T_cam0_lidar is None else self._checked(T_cam0_lidar, (4, 4), "T_cam0_lidar")
 
     @staticmethod
-    def _per_scan(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+    def _checked(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != shape:
             raise EliotError(f"{what} must have shape {shape}, got {arr.shape}")

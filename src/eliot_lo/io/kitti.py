@@ -374,7 +374,7 @@ class KittiSequence(ScanDataset):
     def timestamps(self) -> np.ndarray:
         path = self.path / "times.txt"
         if not path.is_file():
-            return np.arange(len(self), dtype=np.float64) * self.frame_period
+            return super().timestamps  # the base's clock at frame_period
         t = read_times(path)
         if len(t) != len(self):
             raise EliotError(f"{len(t)} timestamps for {len(self)} scans", path=path)

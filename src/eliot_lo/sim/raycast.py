@@ -43,6 +43,7 @@ __all__ = [
     "check_backend",
     "default_threads",
     "make_raycaster",
+    "resolve_threads",
     "set_default_threads",
 ]
 
@@ -57,9 +58,16 @@ def set_default_threads(threads: int | None) -> None:
     """Set the ray-casting threads of every later world that asks for none (as
     ``torch.set_num_threads``); ``None`` restores the default of :func:`default_threads`."""
     global _DEFAULT_THREADS
-    if threads is not None and int(threads) < 1:
+    _DEFAULT_THREADS = None if threads is None else resolve_threads(threads)
+
+
+def resolve_threads(threads: int | None) -> int:
+    """``threads`` checked (``>= 1``), or :func:`default_threads` for ``None``."""
+    if threads is None:
+        return default_threads()
+    if int(threads) < 1:
         raise EliotError(f"threads must be >= 1, got {threads}")
-    _DEFAULT_THREADS = None if threads is None else int(threads)
+    return int(threads)
 
 
 def default_threads() -> int:
@@ -296,4 +304,4 @@ def make_raycaster(triangles: np.ndarray, backend: str = "embree", threads: int 
         raise EliotError(f"unknown ray-casting backend {backend!r}; choose one of {', '.join(BACKENDS)}")
     if len(triangles) == 0:
         return _EmptyCaster()
-    return BACKENDS[backend](triangles, default_threads() if threads is None else threads)
+    return BACKENDS[backend](triangles, resolve_threads(threads))

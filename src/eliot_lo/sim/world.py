@@ -29,7 +29,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.sim.config import SensorConfig, WorldConfig
 from eliot_lo.sim.layout import Layout, world_rng
 from eliot_lo.sim.meshing import MAX_OBJECT_REACH, TileMesher
-from eliot_lo.sim.raycast import RayCaster, check_backend, default_threads, make_raycaster
+from eliot_lo.sim.raycast import RayCaster, check_backend, make_raycaster, resolve_threads
 from eliot_lo.sim.route import Route
 from eliot_lo.sim.vehicles import MovingVehicles
 
@@ -78,9 +78,7 @@ class StreetWorld:
         self.seed = int(seed)
         self.backend = backend
         check_backend(backend)  # fail before any work
-        if threads is not None and int(threads) < 1:
-            raise EliotError(f"threads must be >= 1, got {threads}")
-        self.threads = default_threads() if threads is None else int(threads)  # ray casting
+        self.threads = resolve_threads(threads)  # ray casting
         self.times = (np.arange(len(T)) / self.sensor.rate_hz if times is None
                       else np.asarray(times, dtype=np.float64))
         self.layout = Layout.build(T, self.times, self.sensor, self.config, self.seed)

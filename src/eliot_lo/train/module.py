@@ -37,9 +37,9 @@ import torch
 from eliot_lo.core.geometry import accumulate, dual_quat_to_matrix
 from eliot_lo.core.metrics import KittiReport, trajectory_distances
 from eliot_lo.errors import EliotError
+from eliot_lo.io.dataset import Dataset
 from eliot_lo.io.kitti import kitti_evaluate_lidar
 from eliot_lo.train.config import ExperimentConfig, OptimConfig
-from eliot_lo.io.dataset import Dataset
 from eliot_lo.train.data import PairDataset, ResumableDataLoader
 
 __all__ = [
