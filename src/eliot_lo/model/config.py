@@ -82,6 +82,14 @@ class InputConfig(_Section):
     ground_z: float = Field(-1.2, description=(
         "Height (m, sensor frame) below which a point counts as ground for ground_share "
         "(KITTI's HDL-64 sits 1.73 m above the road)."))
+    budget: Literal["random", "voxel"] = Field("random", description=(
+        "How the num_points are chosen (eliot_lo.model.preprocess). 'random': a seeded random "
+        "draw of the scan's points, so the budget follows the sensor's density (mostly near "
+        "ground rings) and the seed moves the result. 'voxel': voxel centroids of voxel_size "
+        "cubes, a hash-chosen subset of the cubes when there are more: density per surface "
+        "area whatever the sensor, the same points on every run. Not in the paper (which "
+        "feeds KITTI's HDL-64 only); the voxel grid is KISS-ICP's and small_gicp's."))
+    voxel_size: float = Field(0.3, gt=0.0, description="cube edge of the 'voxel' budget (m)")
     point_order: Literal["hash", "as_given"] = Field("hash", description=(
         "FPS (start at index 0, as the pointnet2 CUDA op) and ball query (first nsample "
         "points in index order) depend on the order of the points. 'hash': points are first "
@@ -172,6 +180,17 @@ class IRFEConfig(_Section):
         "around where the first pose puts P's keypoints in Q (coarse to fine, PWCLO-Net's "
         "warping); its pose is the output. None: one pass."))
     refine_k: int | None = Field(None, ge=1, description="candidates of the second pass (None: k)")
+    coarse_radius: float | None = Field(None, gt=0.0, description=(
+        "'knn' with head.kind 'plane' or 'kabsch': a first, coarse correspondence pass with "
+        "candidates up to this radius (m) for every coarse_stride-th keypoint of P, with a pose "
+        "fit of its own; the main pass then searches its radius around where that pose puts "
+        "P's keypoints (coarse to fine: PWCLO-Net's warped pyramid, DeepCLR's larger first "
+        "radius). It lets a keypoint follow motions beyond the main radius (dropped scans, "
+        "every n-th scan, 5 Hz sensors). None: no coarse pass."))
+    coarse_k: int = Field(32, ge=1, description="candidates per keypoint of the coarse pass")
+    coarse_stride: int = Field(2, ge=1, description=(
+        "the coarse pass uses every coarse_stride-th keypoint of P (a uniform subset: the "
+        "keypoints of a FPS sample are spread alike in any order)"))
 
     @model_validator(mode="after")
     def _check(self) -> IRFEConfig:

@@ -47,7 +47,9 @@ from eliot_lo.model.config import ModelConfig
 from eliot_lo.model.encoding import PositionalEncoding
 from eliot_lo.model.head import PoseHead
 from eliot_lo.model.pointnet2 import SetAbstractionMSG
-from eliot_lo.model.flow import FlowEmbedding, KabschHead, PlaneHead, RefineStage, fit_pose, local_normals
+from eliot_lo.model.flow import (
+    CoarseStage, FlowEmbedding, KabschHead, PlaneHead, RefineStage, fit_pose, into_q, local_normals,
+)
 from eliot_lo.model.sampling import gather_points, knn_query
 from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
@@ -168,6 +170,7 @@ class ELiOT(nn.Module):
         flow: FlowEmbedding | None = None,
         flow_points: int = 2048,
         refine: RefineStage | None = None,
+        coarse: CoarseStage | None = None,
         config: ModelConfig | None = None,
     ):
         super().__init__()
@@ -177,6 +180,7 @@ class ELiOT(nn.Module):
         self.flow = flow
         self.flow_points = int(flow_points)
         self.refine = refine
+        self.coarse = coarse
         width = 4 * c if flow is None else 2 * c + flow.out_dim + 3 + 4
         self.irfe_proj = nn.Linear(width, enc_dim)
         self.encoder = encoder
@@ -320,9 +324,17 @@ class ELiOT(nn.Module):
                 "Q's points and per-point features: encode Q with this model"
             )
         q_xyz_all = feat_q.points[..., :3].contiguous()
-        e, q_hat, valid = self.flow(feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features)
-        flow = (q_hat - feat_p.xyz).to(e.dtype)
         normals = feat_p.normals
+        look = feat_p.xyz  # where the main pass looks for P's keypoints in Q
+        init = None
+        if self.coarse is not None:
+            dq0, T0, q_hat0, valid0, p0 = self.coarse(
+                feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, normals
+            )
+            look = into_q(feat_p.xyz, T0)
+            init = {"dq_init": dq0, "q_hat_init": q_hat0, "valid_init": valid0, "keypoints_init": p0}
+        e, q_hat, valid = self.flow(look, feat_p.features, q_xyz_all, feat_q.point_features)
+        flow = (q_hat - feat_p.xyz).to(e.dtype)
         n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
         s = torch.cat([feat_p.pos, e, feat_p.features, flow, n_feat], dim=-1)
         memory = self.encoder(self.irfe_proj(s))  # B x M x d
@@ -339,6 +351,8 @@ class ELiOT(nn.Module):
                 )
                 result.update(dq=dq2, q_hat=q_hat2, valid=valid2, weights=w2, dq_coarse=dq,
                               q_hat_coarse=q_hat, valid_coarse=valid)  # fmt: skip
+            if init is not None:
+                result.update(init)
             return result
         memory = self.enc_to_dec(memory)
         q_xyz = feat_q.xyz[:, : self.n_query]
@@ -427,7 +441,7 @@ def build_model(cfg: ModelConfig | str) -> ELiOT:
         flow = FlowEmbedding(
             sa.out_dim, cfg.irfe.mlp, cfg.irfe.k, cfg.irfe.radius, backend=sa_cfg.backend
         )
-    refine = None
+    refine = coarse = None
     if hd.kind in ("kabsch", "plane"):  # read the encoder tokens: no decoder, no MLP_pn / MLP_fc
         decoder = None
         plane = (hd.plane_iters, hd.plane_point_weight) if hd.kind == "plane" else None
@@ -440,6 +454,11 @@ def build_model(cfg: ModelConfig | str) -> ELiOT:
                 sa.out_dim, tr.enc_dim, cfg.irfe.mlp, cfg.irfe.refine_k or cfg.irfe.k,
                 cfg.irfe.refine_radius, hd.weight_hidden, backend=sa_cfg.backend, plane=plane,
             )  # fmt: skip
+        if cfg.irfe.coarse_radius is not None and cfg.irfe.mode == "knn":
+            coarse = CoarseStage(
+                sa.out_dim, cfg.irfe.mlp, cfg.irfe.coarse_k, cfg.irfe.coarse_radius, hd.weight_hidden,
+                stride=cfg.irfe.coarse_stride, backend=sa_cfg.backend, plane=plane,
+            )  # fmt: skip
     else:
         decoder = TransformerDecoder(
             tr.dec_layers, tr.dec_dim, tr.dec_heads, tr.dec_ffn, tr.dec_dropout, tr.dec_activation
@@ -449,5 +468,5 @@ def build_model(cfg: ModelConfig | str) -> ELiOT:
         sa, irfe_pos, dec_pos, encoder, decoder, head,
         enc_dim=tr.enc_dim, dec_dim=tr.dec_dim, n_query=tr.dec_n_query,
         point_order=cfg.input.point_order, memory_pos=tr.memory_pos, dec_init=tr.dec_init,
-        q_centres=sa_cfg.q_centres, flow=flow, flow_points=cfg.irfe.q_points, refine=refine, config=cfg,
+        q_centres=sa_cfg.q_centres, flow=flow, flow_points=cfg.irfe.q_points, refine=refine, coarse=coarse, config=cfg,
     )  # fmt: skip

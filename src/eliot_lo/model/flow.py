@@ -50,11 +50,13 @@ from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix
 from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
 
 __all__ = [
+    "CoarseStage",
     "FlowEmbedding",
     "KabschHead",
     "PlaneHead",
     "RefineStage",
     "fit_pose",
+    "into_q",
     "local_normals",
     "point_to_plane_step",
     "weighted_horn",
@@ -215,6 +217,48 @@ class KabschHead(nn.Module):
         return dq, w, T
 
 
+def into_q(p: Tensor, T_p_q: Tensor) -> Tensor:
+    """Points ``p [B, M, 3]`` of P's frame in Q's frame by a pose estimate ``T_P_Q [B, 4, 4]``
+    (``T_P_Q^-1 p``), without gradient through the estimate: where to look for them in Q."""
+    T_q_p = torch.linalg.inv(T_p_q.detach()).to(p.dtype)
+    return p @ T_q_p[:, :3, :3].transpose(1, 2) + T_q_p[:, None, :3, 3]
+
+
+class CoarseStage(nn.Module):
+    """A first, coarse correspondence pass (``irfe.coarse_radius``): motions beyond the main
+    pass's radius.
+
+    Every ``stride``-th keypoint of P gets ``k`` candidates of Q in a ball of ``radius``
+    (:class:`FlowEmbedding` with weights of its own: at this radius the candidates are
+    further apart and the soft match is blurred, so it learns its own scoring), and a head
+    of the main pass's kind whose weights read ``[e_i, |n_i|, planarity_i]`` fits ``T_P_Q``
+    to those matches. The transformer does not run here: the coarse pose only says where the
+    main pass looks (PWCLO-Net's warping between pyramid levels; DeepCLR's larger first
+    radius).
+
+    forward(p ``[B, M, 3]``, f ``[B, M, c']``, q_points, g, normals ``[B, M, 4]``) ->
+    ``(dq, T [B, 4, 4] float64, q_hat [B, M', 3], valid [B, M'], p' [B, M', 3])`` with
+    ``M' = ceil(M / stride)`` and ``p'`` the keypoints it used.
+    """
+
+    def __init__(self, c: int, widths: Sequence[int], k: int, radius: float, hidden: int,
+                 stride: int = 2, backend: str = "auto", plane: tuple[int, float] | None = None):  # fmt: skip
+        super().__init__()
+        self.stride = int(stride)
+        self.flow = FlowEmbedding(c, widths, k, radius, backend)
+        width = self.flow.out_dim + 4
+        self.head = KabschHead(width, hidden) if plane is None else PlaneHead(width, hidden, *plane)
+
+    def forward(self, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
+                normals: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+        s = self.stride
+        p, f, normals = p[:, ::s], f[:, ::s], normals[:, ::s]
+        e, q_hat, valid = self.flow(p, f, q_points, g)
+        n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
+        dq, _, T, _ = fit_pose(self.head, torch.cat([e, n_feat], dim=-1), p, q_hat, valid, normals[..., :3])
+        return dq, T, q_hat, valid, p
+
+
 class RefineStage(nn.Module):
     """A second, finer correspondence pass (``irfe.refine_radius``; the coarse-to-fine
     warping of PWCLO-Net, Wang et al. CVPR 2021, with one level).
@@ -239,9 +283,7 @@ class RefineStage(nn.Module):
 
     def forward(self, tokens: Tensor, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
                 T1: Tensor, normals: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
-        T_q_p = torch.linalg.inv(T1.detach()).to(p.dtype)
-        p_in_q = p @ T_q_p[:, :3, :3].transpose(1, 2) + T_q_p[:, None, :3, 3]
-        e, q_hat, valid = self.flow(p_in_q, f, q_points, g)
+        e, q_hat, valid = self.flow(into_q(p, T1), f, q_points, g)
         tok = torch.cat([tokens, e.to(tokens.dtype)], dim=-1)
         dq, w, _, _ = fit_pose(self.head, tok, p, q_hat, valid, normals)
         return dq, q_hat, valid, w

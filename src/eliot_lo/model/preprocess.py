@@ -1,7 +1,19 @@
 """Scan preprocessing before the network: finite filter, range crop, fixed point budget.
 
 The network sees exactly ``num_points`` points per scan (``ModelConfig.input.num_points``),
-which makes batches dense and bounds the cost of FPS on 120k-point scans.
+which makes batches dense and bounds the cost of FPS on 120k-point scans. Two budgets
+(``InputConfig.budget``):
+
+* ``random``: ``num_points`` of the scan's points drawn at random (a seeded draw). The
+  budget then follows the sensor's density: near-range ground rings dominate, and a
+  128-beam scan is sampled differently from a 16-beam one.
+* ``voxel``: the scan's points averaged per cube of ``voxel_size`` metres (the voxel
+  centroid, as small_gicp's ``voxelgrid_sampling``; KISS-ICP keeps a voxel's first point
+  instead), then ``num_points`` of the voxels chosen by a hash of their integer grid
+  coordinates (a pseudo-random, spatially uniform subset that is a function of the scan
+  alone). The density is per surface area, whatever the beam count, azimuth resolution or
+  range; the same scan gives the same points on every run (no seed); and the budget is
+  idempotent (a budgeted scan budgets to itself), so training caches it.
 """
 
 from __future__ import annotations
@@ -12,7 +24,12 @@ import torch
 from eliot_lo.core.geometry import range_mask
 from eliot_lo.errors import EliotError
 
-__all__ = ["budget_options", "prepare_scan"]
+__all__ = ["budget_options", "prepare_scan", "voxel_budget"]
+
+#: odd 64-bit mixing constants of the voxel hash (splitmix64's finaliser)
+_M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+#: grid coordinates are offset by 2^20 and packed into 21 bits each (+-315 km at 0.3 m)
+_OFF, _BITS = 1 << 20, 21
 
 
 def prepare_scan(
@@ -25,6 +42,8 @@ def prepare_scan(
     generator: np.random.Generator | None = None,
     ground_share: float | None = None,
     ground_z: float = -1.2,
+    budget: str = "random",
+    voxel_size: float = 0.3,
 ) -> np.ndarray | torch.Tensor:
     """A scan ``(N, 3 | 4+)`` -> ``(num_points, 4)`` float32 (numpy in, numpy out; torch in,
     torch out on the same device).
@@ -39,7 +58,9 @@ def prepare_scan(
        correspond, as they do in the pointnet2 lineage that feeds raw scans. With
        ``ground_share`` (``InputConfig.ground_share``) at most that share of the budget comes
        from points with ``z < ground_z``; the points above fill the rest (all of them when
-       there are fewer, and ground points fill what is left).
+       there are fewer, and ground points fill what is left). With ``budget="voxel"`` the
+       budget is :func:`voxel_budget` instead (no draw: ``seed``, ``generator`` and
+       ``ground_share`` are not used).
 
     A 3-column input gets a zero intensity column; extra columns beyond 4 are dropped.
     The draw uses ``generator``, else ``np.random.default_rng(seed)``. Raises
@@ -68,6 +89,11 @@ def prepare_scan(
     if len(idx) == 0:
         why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"
         raise EliotError(f"empty scan after preprocessing ({len(arr)} points in, {why})")
+    if budget == "voxel":
+        out = voxel_budget(arr[idx], num_points, voxel_size)
+        return torch.from_numpy(out).to(device) if is_torch else out
+    if budget != "random":
+        raise EliotError(f"unknown point budget {budget!r} ('random' or 'voxel')")
     rng = generator if generator is not None else np.random.default_rng(seed)
     if len(idx) >= num_points and ground_share is not None:
         low = arr[idx, 2] < ground_z
@@ -87,6 +113,42 @@ def prepare_scan(
     return out
 
 
+def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.ndarray:
+    """``(N, 3 | 4)`` finite points -> ``(num_points, 4)`` float32 voxel centroids (x, y, z
+    and mean intensity; see the module docstring).
+
+    Every point falls in the cube ``floor(xyz / voxel_size)``; each occupied cube gives the
+    mean of its points. With more cubes than ``num_points``, the ``num_points`` cubes of the
+    smallest hash of their grid coordinates are kept; with fewer, all are kept and repeated
+    in order to fill the budget. The rows are sorted by cube coordinates, so the output does
+    not depend on the order of the input points (up to float rounding of the means).
+    """
+    if voxel_size <= 0:
+        raise EliotError(f"voxel_size must be > 0, got {voxel_size}")
+    pts = np.zeros((len(points), 4), dtype=np.float32)
+    pts[:, : min(4, points.shape[1])] = points[:, :4]
+    cell = np.floor(pts[:, :3] * np.float32(1.0 / voxel_size)).astype(np.int64) + _OFF
+    key = (cell[:, 0] << (2 * _BITS)) | (cell[:, 1] << _BITS) | cell[:, 2]
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
+    counts = np.diff(np.append(starts, len(ks))).astype(np.float32)
+    cent = np.add.reduceat(pts[order], starts, axis=0) / counts[:, None]
+    vkey = ks[starts]
+    if len(cent) > num_points:
+        h = vkey.astype(np.uint64)
+        with np.errstate(over="ignore"):
+            h = (h ^ (h >> np.uint64(30))) * _M1
+            h = (h ^ (h >> np.uint64(27))) * _M2
+            h = h ^ (h >> np.uint64(31))
+        pick = np.sort(np.argpartition(h, num_points - 1)[:num_points])  # keeps the cube order
+        cent = cent[pick]
+    elif len(cent) < num_points:
+        cent = cent[np.arange(num_points) % len(cent)]
+    return np.ascontiguousarray(cent, dtype=np.float32)
+
+
 def budget_options(inp) -> dict:
-    """:func:`prepare_scan`'s budget settings from a model's ``InputConfig`` (ground share)."""
-    return {"ground_share": inp.ground_share, "ground_z": inp.ground_z}
+    """:func:`prepare_scan`'s budget settings from a model's ``InputConfig``."""
+    return {"ground_share": inp.ground_share, "ground_z": inp.ground_z, "budget": inp.budget,
+            "voxel_size": inp.voxel_size}

@@ -50,6 +50,7 @@ So the hybrid is GICP wherever both starts agree, and the network decides where 
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -68,8 +69,11 @@ __all__ = [
     "EliotGicpConfig",
     "EliotGicpEstimator",
     "EliotPredictor",
+    "INTENSITY_SCALES",
     "SHIPPED_WEIGHTS",
+    "auto_intensity_scale",
     "shipped_weights",
+    "unit_intensity",
 ]
 
 #: the package's default ELiOT weights (``eliot_lo/weights/README.md``)
@@ -84,6 +88,37 @@ def shipped_weights() -> Path | None:
     return path if path.is_file() else None
 
 
+#: full-scale intensities that ``intensity_scale: auto`` recognises, smallest first
+INTENSITY_SCALES = (1.0, 255.0, 65535.0)
+
+
+def auto_intensity_scale(intensity: np.ndarray) -> float:
+    """The smallest of :data:`INTENSITY_SCALES` at or above the largest finite intensity of a
+    scan (1 for KITTI's reflectance, 255 for 8-bit drivers); :class:`EliotError` beyond.
+    A scale other than 1 is said in a ``UserWarning``."""
+    finite = intensity[np.isfinite(intensity)]
+    top = float(finite.max()) if len(finite) else 0.0
+    for scale in INTENSITY_SCALES:
+        if top <= scale:
+            if scale != 1.0:
+                warnings.warn(f"intensities up to {top:g}: read as a 0-{scale:g} scale and divided by "
+                              f"{scale:g} (set intensity_scale to override)", stacklevel=3)
+            return scale
+    raise EliotError(f"intensities up to {top:g} have no known scale: set the eliot method's "
+                     "intensity_scale (the stored value of full reflectance)")
+
+
+def unit_intensity(points: np.ndarray, scale: float) -> np.ndarray:
+    """``points`` (a copy) with the intensity column divided by ``scale`` and kept in [0, 1]:
+    NaN or negative -> 0, above the scale -> 1. The coordinates are untouched."""
+    out = np.array(points, dtype=np.float32, copy=True)
+    inten = out[:, 3] / np.float32(scale)
+    inten[~(inten > 0)] = 0.0  # NaN and negative
+    np.minimum(inten, 1.0, out=inten)
+    out[:, 3] = inten
+    return out
+
+
 class EliotConfig(BaseModel):
     """Settings of the ELiOT estimator."""
 
@@ -95,6 +130,12 @@ class EliotConfig(BaseModel):
     batch_size: int = Field(1, ge=1, description="scans per batch in the offline batched mode")
     seed: int = Field(0, description="seed of the point subsampling (frame k uses seed + k)")
     num_threads: int | None = Field(None, ge=1, description="torch CPU threads; None: torch's default")
+    intensity_scale: float | Literal["auto"] = Field("auto", description=(
+        "for weights that take intensity (model input.in_features 1, in [0, 1]): the stored "
+        "value that means full reflectance. 'auto': from the first scan, 1 when its largest "
+        "intensity is <= 1 (KITTI), 255 when <= 255 (8-bit drivers), 65535 when <= 65535, "
+        "else an error. Intensities are divided by it; NaN or negative ones become 0 and "
+        "larger ones 1. Weights without intensity (in_features 0) ignore the column."))
     precision: Literal["fp32", "bf16", "auto"] = Field(
         "auto",
         description="pair stage precision (eliot_lo.model.pair_autocast): 'auto' is bf16 where bf16 "
@@ -126,6 +167,12 @@ class EliotPredictor:
         self.model.to(self.device).eval()
         self.model_cfg = self.model.config  # the ModelConfig it was built from
         self.num_points = int(cfg.num_points or self.model_cfg.input.num_points)
+        self.in_features = int(self.model_cfg.input.in_features)
+        if self.in_features > 1:
+            raise EliotError(
+                f"these weights take {self.in_features} point features after x, y, z; the readers "
+                "give one (intensity)", path=path)  # fmt: skip
+        self.intensity_scale: float | None = None if cfg.intensity_scale == "auto" else float(cfg.intensity_scale)
         self._ref: Any = None
         self._frame = 0
 
@@ -154,9 +201,19 @@ class EliotPredictor:
         inp = self.model_cfg.input
         seed = self.cfg.seed + self._frame
         self._frame += 1
+        points = self._intensity(points)
         out = prepare_scan(points, self.num_points, seed=seed, min_range=inp.min_range, max_range=inp.max_range,
                            **budget_options(inp))
         return np.ascontiguousarray(out, dtype=np.float32)
+
+    def _intensity(self, points: np.ndarray) -> np.ndarray:
+        """The scan with its intensity on the model's input scale (see ``intensity_scale``):
+        dropped (x, y, z only) for weights without intensity."""
+        if self.in_features == 0:
+            return points[:, :3]
+        if self.intensity_scale is None:
+            self.intensity_scale = auto_intensity_scale(points[:, 3])
+        return unit_intensity(points, self.intensity_scale)
 
     def encode(self, prepared: Sequence[np.ndarray]) -> Any:
         """Encode a batch of prepared scans -> the model's ``ScanFeatures`` (batch ``B``)."""
@@ -208,6 +265,7 @@ class EliotPredictor:
         out = self.cfg.model_dump(mode="json")
         out["device_resolved"] = str(self.device)
         out["num_points_resolved"] = self.num_points
+        out["intensity_scale_resolved"] = None if self.in_features == 0 else self.intensity_scale
         out["model"] = self.model_cfg.model_dump(mode="json")
         return out
 

@@ -89,6 +89,9 @@ class DataConfig(_Section):
     subsample: Literal["none", "voxel", "systematic"] = "none"
     voxel_size: float = Field(default=0.1, gt=0.0)
     systematic_stride: int = Field(default=2, ge=1)
+    max_motion: float | None = Field(default=None, gt=0.0, description=(
+        "m; pairs whose ground-truth translation is longer are left out (large frame skips on "
+        "fast stretches would exceed what the network is built to follow); None: every pair"))
     min_points: int = Field(default=16, ge=1, description="a scan with fewer points after preprocessing is skipped")
     cache: bool = True
     cache_dir: Path | None = Field(default=None, description="None: $XDG_CACHE_HOME/eliot-lo/scans")
@@ -174,7 +177,8 @@ class LossConfig(_Section):
       where P's keypoint truly lies in Q's frame (metres, capped so that keypoints with no
       counterpart in Q, occluded or out of range, stop pulling).
     * A refining model (``irfe.refine_radius``) is supervised on both passes: the first
-      pass's losses are added with weight ``w_coarse``.
+      pass's losses are added with weight ``w_coarse``; a coarse pass
+      (``irfe.coarse_radius``) is supervised alike with weight ``w_init``.
     """
 
     w_d: float = Field(default=1.0, ge=0.0)
@@ -185,6 +189,8 @@ class LossConfig(_Section):
     w_coarse: float = Field(default=0.5, ge=0.0, description=(
         "weight of the first pass's pose and correspondence losses in a refining model "
         "(irfe.refine_radius)"))
+    w_init: float = Field(default=0.5, ge=0.0, description=(
+        "weight of the coarse pass's pose and correspondence losses (irfe.coarse_radius)"))
 
 
 class TrainConfig(_Section):

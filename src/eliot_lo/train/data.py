@@ -45,7 +45,7 @@ from eliot_lo.core.geometry import matrix_to_dual_quat, range_mask, relative
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
 from eliot_lo.io.dataset import Dataset, location, open_sequences
-from eliot_lo.model.preprocess import budget_options, prepare_scan
+from eliot_lo.model.preprocess import budget_options, prepare_scan, voxel_budget
 from eliot_lo.train.augment import PairAugmenter
 from eliot_lo.train.config import ExperimentConfig
 
@@ -72,7 +72,10 @@ CACHE_VERSION = 1  # bump when the preprocessing code changes what it produces
 class ScanPreprocessor:
     """The deterministic, cacheable part of scan preparation (see :class:`DataConfig`):
     finite points, ``min_range <= |xyz| <= max_range``, then ``subsample`` (``none``,
-    ``voxel`` with ``voxel_size``, ``systematic`` with ``systematic_stride``)."""
+    ``voxel`` with ``voxel_size``, ``systematic`` with ``systematic_stride``), then, for a
+    model with the voxel budget (``budget = (num_points, voxel_size)``), the budget itself
+    (:func:`~eliot_lo.model.preprocess.voxel_budget`: deterministic, and the same points
+    again when the pair is drawn)."""
 
     def __init__(
         self,
@@ -81,6 +84,7 @@ class ScanPreprocessor:
         subsample: str = "none",
         voxel_size: float = 0.1,
         systematic_stride: int = 2,
+        budget: tuple[int, float] | None = None,
     ):
         if subsample not in ("none", "voxel", "systematic"):
             raise EliotError(f"unknown subsampling {subsample!r} (none, voxel, systematic)")
@@ -89,12 +93,15 @@ class ScanPreprocessor:
         self.subsample = subsample
         self.voxel_size = float(voxel_size)
         self.systematic_stride = int(systematic_stride)
+        self.budget = None if budget is None else (int(budget[0]), float(budget[1]))
 
     @classmethod
     def from_config(cls, cfg: ExperimentConfig) -> ScanPreprocessor:
         lo, hi = cfg.range_limits
-        d = cfg.data
-        return cls(lo, hi, d.subsample, d.voxel_size, d.systematic_stride)
+        d, inp = cfg.data, cfg.model.input
+        # the voxel budget is deterministic and idempotent: cached instead of the full scan
+        budget = (cfg.num_points, inp.voxel_size) if inp.budget == "voxel" else None
+        return cls(lo, hi, d.subsample, d.voxel_size, d.systematic_stride, budget)
 
     def settings(self) -> dict[str, Any]:
         """Everything that changes the output (part of the cache key)."""
@@ -104,6 +111,8 @@ class ScanPreprocessor:
             s["voxel_size"] = self.voxel_size
         elif self.subsample == "systematic":
             s["systematic_stride"] = self.systematic_stride
+        if self.budget is not None:
+            s["voxel_budget"] = list(self.budget)
         return s
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
@@ -117,6 +126,8 @@ class ScanPreprocessor:
             pts = pts[np.sort(first)]
         elif self.subsample == "systematic":
             pts = pts[:: self.systematic_stride]
+        if self.budget is not None and len(pts):
+            pts = voxel_budget(pts, *self.budget)
         return np.ascontiguousarray(pts, dtype=np.float32)
 
 
@@ -212,6 +223,8 @@ class PairDataset(TorchDataset):
     in ``sequences``), ``frame_p``, ``frame_q``, ``valid`` (``False`` only for an unreadable
     pair when ``substitute=False``: zero points, identity label).
 
+    ``max_motion`` (metres) leaves out pairs whose ground-truth translation is longer.
+
     ``substitute=True`` (training) replaces an unreadable pair by the next readable one;
     ``substitute=False`` (validation) returns it, marked invalid, under its own index.
 
@@ -234,6 +247,7 @@ class PairDataset(TorchDataset):
         max_pairs_per_sequence: int | None = None,
         substitute: bool = True,
         budget: dict[str, Any] | None = None,
+        max_motion: float | None = None,
     ):
         self.sequences = list(sequences)
         self.num_points = int(num_points)
@@ -249,6 +263,10 @@ class PairDataset(TorchDataset):
                 raise EliotError("a pair dataset needs ground-truth poses", path=location(seq))
             n = len(seq)
             seq_pairs = [(si, k, k + s) for s in frame_skips for k in range(n - s)]
+            if max_motion is not None:
+                T = np.asarray(seq.gt_poses)
+                seq_pairs = [t for t in seq_pairs
+                             if np.linalg.norm(T[t[2], :3, 3] - T[t[1], :3, 3]) <= max_motion]  # fmt: skip
             seq_pairs.sort(key=lambda t: (t[1], t[2]))
             if max_pairs_per_sequence is not None:
                 seq_pairs = seq_pairs[:max_pairs_per_sequence]
@@ -348,7 +366,7 @@ def build_datasets(cfg: ExperimentConfig, root: str | Path) -> tuple[PairDataset
     common = dict(min_points=cfg.data.min_points, seed=cfg.trainer.seed, cache_dir=cache_dir,
                   budget=budget_options(inp))
     train = PairDataset(
-        train_seqs, cfg.num_points, pre, frame_skips=cfg.data.frame_skips,
+        train_seqs, cfg.num_points, pre, frame_skips=cfg.data.frame_skips, max_motion=cfg.data.max_motion,
         augmenter=PairAugmenter(cfg.augment) if cfg.augment.enabled else None,
         **common,
     )

@@ -221,6 +221,15 @@ class EliotLightningModule(pl.LightningModule):
                 )
                 extra = extra + lc.w_corr * losses["l_corr_coarse"]
             losses["loss"] = losses["loss"] + lc.w_coarse * extra
+        if "dq_init" in out:  # the coarse pass (irfe.coarse_radius): supervised alike
+            init = dual_quat_loss(out["dq_init"].float(), batch["dq_gt"].float(), w_d=lc.w_d, w_r=lc.w_r)
+            losses["l_d_init"], extra = init["l_d"], init["loss"]
+            if "T_p_q" in batch:
+                losses["l_corr_init"] = correspondence_loss(
+                    out["q_hat_init"], out["keypoints_init"], out["valid_init"], batch["T_p_q"], lc.corr_cap
+                )
+                extra = extra + lc.w_corr * losses["l_corr_init"]
+            losses["loss"] = losses["loss"] + lc.w_init * extra
         return losses, out["dq"]
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
@@ -248,7 +257,7 @@ class EliotLightningModule(pl.LightningModule):
         self.log("train/loss", loss.detach(), prog_bar=True, batch_size=bs)
         self.log("train/l_d", losses["l_d"].detach(), batch_size=bs)
         self.log("train/l_r", losses["l_r"].detach(), batch_size=bs)
-        for key in ("l_corr", "l_d_coarse", "l_corr_coarse"):
+        for key in ("l_corr", "l_d_coarse", "l_corr_coarse", "l_d_init", "l_corr_init"):
             if key in losses:
                 self.log(f"train/{key}", losses[key].detach(), batch_size=bs)
         self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=bs)
@@ -289,7 +298,7 @@ class EliotLightningModule(pl.LightningModule):
             self.log("val/loss", losses["loss"], sync_dist=True, batch_size=bs)
             self.log("val/l_d", losses["l_d"], sync_dist=True, batch_size=bs)
             self.log("val/l_r", losses["l_r"], sync_dist=True, batch_size=bs)
-            for key in ("l_corr", "l_d_coarse", "l_corr_coarse"):
+            for key in ("l_corr", "l_d_coarse", "l_corr_coarse", "l_d_init", "l_corr_init"):
                 if key in losses:
                     self.log(f"val/{key}", losses[key], sync_dist=True, batch_size=bs)
             dq = torch.zeros((len(valid), 8), dtype=torch.float32, device=dq_good.device)

@@ -1,0 +1,150 @@
+"""Does ELiOT hold on the scans people have? Sensors, speeds, distortion, a real pair, seeds.
+
+Simulates (once; kept in ``--data``) held-out drives that no training preset uses, each
+300 frames:
+
+* ``07``-``10``: HDL-64 along the first frames of the real KITTI trajectories;
+* ``21``, ``22``: HDL-64 random drives (seeds 101, 102);
+* ``51``: HDL-32, ``52``: VLP-16, ``53``: OS-128 random drives (seeds 111-113);
+* ``54``: HDL-64 with ``--motion-distortion --moving-vehicles`` (seed 114);
+* ``55`` / ``56``: every 2nd / every 3rd scan of one HDL-64 random drive (seed 115).
+
+and runs ``--methods`` (default ``eliot,gicp,kiss_icp``) on all of them in one
+:func:`eliot_lo.odometry.benchmark.run_benchmark` call (the code of ``eliot benchmark``):
+t_rel % / r_rel deg/100 m per drive and the frame rate of each method in the same run.
+
+``--pair DIR``: a folder of two scans (frame 0, frame 1) and ``T_target_source.txt`` (the
+reference ``T_0_1``), e.g. ``tests/data/small_gicp_pair``: every method's error against the
+reference, read as ``eliot odometry DIR`` reads it (default flags).
+
+``--seeds N``: the per-pair error (mean translation error, mm, of consecutive pairs of drive
+``21``'s first 100 frames) of ``eliot`` with ``seed`` 0..N-1 and its spread (max / min).
+
+Example (the figures of the weights README)::
+
+    python3 benchmarks/bench_generalise.py --data /tmp/heldout_any --pair tests/data/small_gicp_pair \\
+        --seeds 10 --threads 1 --json benchmarks/results/DAY/generalise.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+#: sequence -> (trajectory, seed, simulator options, frame step)
+DRIVES = {
+    "07": ("07", 0, {}, 1), "08": ("08", 0, {}, 1), "09": ("09", 0, {}, 1), "10": ("10", 0, {}, 1),
+    "21": ("random", 101, {}, 1), "22": ("random", 102, {}, 1),
+    "51": ("random", 111, {"sensor": "hdl32"}, 1),
+    "52": ("random", 112, {"sensor": "vlp16"}, 1),
+    "53": ("random", 113, {"sensor": "os128"}, 1),
+    "54": ("random", 114, {"motion_distortion": True, "moving_vehicles": True}, 1),
+    "55": ("random", 115, {}, 2),
+    "56": ("random", 115, {}, 3),
+}  # fmt: skip
+LABELS = {"07": "HDL-64 07", "08": "HDL-64 08", "09": "HDL-64 09", "10": "HDL-64 10",
+          "21": "HDL-64 random 101", "22": "HDL-64 random 102", "51": "HDL-32", "52": "VLP-16",
+          "53": "OS-128", "54": "distortion + moving", "55": "every 2nd scan", "56": "every 3rd scan"}  # fmt: skip
+
+
+def ensure(root: Path, seq: str, frames: int) -> None:
+    """Simulate drive ``seq`` of :data:`DRIVES` into ``root`` unless it is there."""
+    from eliot_lo.sim import load_trajectory, simulate_sequence
+
+    velo = root / "sequences" / seq / "velodyne"
+    if velo.is_dir() and len(list(velo.glob("*.bin"))) >= frames:
+        return
+    traj, seed, opts, step = DRIVES[seq]
+    T, t = load_trajectory(traj, frames=range(0, frames * step, step), seed=seed)
+    print(f"[sim] {seq} ({LABELS[seq]}, {len(T)} frames)", file=sys.stderr)
+    simulate_sequence(root, seq, T, t, seed=seed, overwrite=True, progress=False, **opts)
+
+
+def pair_errors(folder: Path, methods: list[str], weights: Path | None) -> dict[str, dict[str, float]]:
+    """Each method's translation (mm) and rotation (deg) error on a two-scan folder."""
+    from eliot_lo.core.geometry import inverse, rotation_angle
+    from eliot_lo.io.scans import ScanFolder
+    from eliot_lo.io.text import read_table
+    from eliot_lo.odometry.registry import make_estimator
+
+    ref = read_table(folder / "T_target_source.txt").values.reshape(4, 4)
+    scans = ScanFolder(folder)
+    out = {}
+    for m in methods:
+        est = make_estimator(m, **({"weights": weights} if weights and m.startswith("eliot") else {}))
+        est.register_frame(scans[0])
+        T = est.register_frame(scans[1])
+        E = inverse(ref) @ T
+        out[m] = {"t_mm": float(np.linalg.norm(E[:3, 3]) * 1000), "r_deg": float(np.degrees(rotation_angle(E[:3, :3])))}
+    return out
+
+
+def seed_spread(root: Path, seq: str, seeds: int, weights: Path | None, frames: int = 100) -> dict:
+    """Mean per-pair translation error (mm) of ``eliot`` for seeds 0..seeds-1 on ``seq``."""
+    from eliot_lo.core.geometry import inverse, relative
+    from eliot_lo.io.kitti import KittiSequence
+    from eliot_lo.odometry.registry import make_estimator
+
+    seqd = KittiSequence(root, seq)
+    gt = seqd.gt_poses
+    scans = [seqd[k] for k in range(frames)]
+    per = []
+    for s in range(seeds):
+        est = make_estimator("eliot", seed=s, **({"weights": weights} if weights else {}))
+        poses = [est.register_frame(x) for x in scans]
+        err = [np.linalg.norm((inverse(relative(gt[k], gt[k + 1])) @ relative(poses[k], poses[k + 1]))[:3, 3])
+               for k in range(frames - 1)]  # fmt: skip
+        per.append(float(np.mean(err) * 1000))
+    return {"mean_mm": per, "spread": max(per) / min(per)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root for the held-out drives")
+    ap.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--drives", default=",".join(DRIVES))
+    ap.add_argument("--methods", default="eliot,gicp,kiss_icp")
+    ap.add_argument("--pair", type=Path, default=None, help="two-scan folder with T_target_source.txt")
+    ap.add_argument("--seeds", type=int, default=0, help="seed-spread check over this many seeds")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args()
+
+    import torch
+
+    from eliot_lo.odometry.benchmark import run_benchmark
+
+    torch.set_num_threads(args.threads)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    seqs = [s.strip() for s in args.drives.split(",") if s.strip()]
+    results: dict = {"command": " ".join(sys.argv)}
+    if seqs:
+        for s in seqs:
+            ensure(args.data, s, args.frames)
+        table = run_benchmark(args.data, seqs, methods, weights=args.weights, progress=False,
+                              method_options={m: {"num_threads": args.threads} for m in methods if m.startswith("eliot")})  # fmt: skip
+        print("\n" + "; ".join(f"{s}: {LABELS[s]}" for s in seqs))
+        print(table.to_markdown())
+        results["table"] = table.to_dict()
+    if args.pair is not None:
+        results["pair"] = pair_errors(args.pair, methods, args.weights)
+        for m, e in results["pair"].items():
+            print(f"pair {args.pair.name} {m}: {e['t_mm']:.1f} mm, {e['r_deg']:.3f} deg")
+    if args.seeds:
+        ensure(args.data, "21", args.frames)
+        results["seeds"] = seed_spread(args.data, "21", args.seeds, args.weights)
+        r = results["seeds"]
+        print(f"seeds 0-{args.seeds - 1}: mean per-pair error {min(r['mean_mm']):.1f}-{max(r['mean_mm']):.1f} mm, "
+              f"spread {r['spread']:.3f}x")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()

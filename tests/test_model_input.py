@@ -1,0 +1,156 @@
+"""What the network is fed: the voxel point budget, the intensity contract, the coarse pass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from _helpers_model import rigid_pairs
+from _helpers_street import street_cloud
+from eliot_lo.errors import EliotError
+from eliot_lo.model import build_model, load_model_config
+from eliot_lo.model.preprocess import prepare_scan, voxel_budget
+from eliot_lo.model.serialization import save_weights
+from eliot_lo.odometry.learned import (
+    EliotConfig,
+    EliotPredictor,
+    auto_intensity_scale,
+    unit_intensity,
+)
+
+C2F_TINY = dict(
+    input={"num_points": 512, "max_range": None},
+    set_abstraction={"n_key": 64, "radii": [1.0, 2.0], "nsample": [8, 8]},
+    irfe={"k": 16, "mlp": [32, 32], "q_points": 256, "refine_k": 8, "coarse_k": 16},
+    transformer={"enc_layers": 1, "enc_dim": 32, "enc_heads": 2, "enc_ffn": 64, "dec_dim": 32, "dec_n_query": 32},
+)  # fmt: skip
+
+
+def _dense_scan(rng, n=20000):
+    """A street cloud with a dense near range (as a spinning LiDAR sees it)."""
+    far = street_cloud(rng, n)
+    near = far[np.linalg.norm(far[:, :3], axis=1) < 8.0]
+    return np.concatenate([far, near, near + rng.normal(0, 0.01, near.shape).astype(np.float32)])
+
+
+def test_voxel_budget_is_deterministic_order_free_and_idempotent(rng):
+    scan = _dense_scan(rng)
+    a = voxel_budget(scan, 1024, 0.3)
+    assert a.shape == (1024, 4) and a.dtype == np.float32
+    b = voxel_budget(scan[rng.permutation(len(scan))], 1024, 0.3)
+    np.testing.assert_allclose(a, b, atol=1e-5)  # the same cubes; means up to rounding
+    np.testing.assert_array_equal(voxel_budget(a, 1024, 0.3), a)  # a budgeted scan budgets to itself
+    # at most one point per cube, each the mean of the points in it
+    cells = np.floor(a[:, :3] / 0.3).astype(np.int64)
+    assert len(np.unique(cells, axis=0)) == 1024
+    one = cells[0]
+    inside = np.all(np.floor(scan[:, :3] / 0.3).astype(np.int64) == one, axis=1)
+    np.testing.assert_allclose(a[0, :3], scan[inside, :3].mean(axis=0), atol=1e-5)
+
+
+def test_voxel_budget_density_does_not_follow_the_sensor(rng):
+    """Doubling the near-range density (more beams) leaves the budget's range profile alike,
+    whereas a random draw follows the density."""
+    scan = _dense_scan(rng)
+    near = scan[np.linalg.norm(scan[:, :3], axis=1) < 8.0]
+    denser = np.concatenate([scan, near + rng.normal(0, 0.02, near.shape).astype(np.float32)])
+
+    def near_share(pts):
+        return float(np.mean(np.linalg.norm(pts[:, :3], axis=1) < 8.0))
+
+    v1, v2 = voxel_budget(scan, 1024, 0.3), voxel_budget(denser, 1024, 0.3)
+    r1 = prepare_scan(scan, 1024, seed=0)
+    r2 = prepare_scan(denser, 1024, seed=0)
+    assert abs(near_share(v1) - near_share(v2)) < 0.03
+    assert near_share(r2) - near_share(r1) > 0.05
+
+
+def test_voxel_budget_pads_a_sparse_scan_by_repeating_it():
+    pts = np.array([[0.0, 0, 0, 0.5], [1.0, 0, 0, 0.5], [0.05, 0.05, 0, 0.7]], dtype=np.float32)
+    out = voxel_budget(pts, 5, 0.3)
+    assert out.shape == (5, 4)
+    assert len(np.unique(out, axis=0)) == 2  # two occupied cubes, repeated to fill five rows
+    np.testing.assert_allclose(np.sort(out[:2, 0]), [0.025, 1.0], atol=1e-6)
+
+
+def test_prepare_scan_voxel_budget_has_no_seed(rng):
+    scan = _dense_scan(rng)
+    a = prepare_scan(scan, 512, seed=1, max_range=20.0, budget="voxel", voxel_size=0.3)
+    b = prepare_scan(scan, 512, seed=2, max_range=20.0, budget="voxel", voxel_size=0.3)
+    np.testing.assert_array_equal(a, b)
+    assert np.linalg.norm(a[:, :3], axis=1).max() <= 20.0
+    with pytest.raises(EliotError, match="point budget"):
+        prepare_scan(scan, 512, budget="grid")
+
+
+def test_auto_intensity_scale_and_unit_intensity():
+    assert auto_intensity_scale(np.array([0.0, 0.3, 1.0], dtype=np.float32)) == 1.0
+    with pytest.warns(UserWarning, match="divided by 255"):
+        assert auto_intensity_scale(np.array([3.0, 200.0, np.nan], dtype=np.float32)) == 255.0
+    with pytest.warns(UserWarning, match="65535"):
+        assert auto_intensity_scale(np.array([3000.0], dtype=np.float32)) == 65535.0
+    with pytest.raises(EliotError, match="no known scale"):
+        auto_intensity_scale(np.array([1e6], dtype=np.float32))
+    pts = np.array([[1, 2, 3, 51.0], [1, 2, 3, np.nan], [1, 2, 3, -4.0], [1, 2, 3, 300.0]], dtype=np.float32)
+    out = unit_intensity(pts, 255.0)
+    np.testing.assert_allclose(out[:, 3], [0.2, 0.0, 0.0, 1.0], atol=1e-7)
+    np.testing.assert_array_equal(out[:, :3], pts[:, :3])
+    assert np.isnan(pts[1, 3])  # the input is untouched
+
+
+def _weights(tmp_path, name, **over):
+    torch.manual_seed(0)
+    cfg = load_model_config(name, **over)
+    path = tmp_path / f"{name}.safetensors"
+    save_weights(build_model(cfg), cfg, path)
+    return path
+
+
+def test_intensity_free_weights_ignore_the_intensity_scale_and_nan(tmp_path, rng):
+    path = _weights(tmp_path, "small_c2f", **C2F_TINY)
+    scan = street_cloud(rng, 4000)
+    odd = scan.copy()
+    odd[:, 3] = rng.uniform(0, 255, len(odd))
+    odd[::7, 3] = np.nan
+    outs = []
+    for s in (scan, odd):
+        pred = EliotPredictor(EliotConfig(weights=path, device="cpu", precision="fp32"))
+        outs.append(pred.prepare(s))
+        assert pred.config()["intensity_scale_resolved"] is None
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def test_intensity_weights_get_8bit_intensities_on_their_scale(tmp_path, rng):
+    path = _weights(tmp_path, "small_flow", **{**C2F_TINY, "irfe": {"mode": "knn", "k": 16, "mlp": [32, 32], "q_points": 256}})
+    scan = street_cloud(rng, 4000)
+    scan[:, 3] = rng.uniform(0, 1, len(scan)).round(2)
+    eight = scan.copy()
+    eight[:, 3] = np.round(scan[:, 3] * 255)
+    a = EliotPredictor(EliotConfig(weights=path, device="cpu", precision="fp32")).prepare(scan)
+    pred = EliotPredictor(EliotConfig(weights=path, device="cpu", precision="fp32"))
+    with pytest.warns(UserWarning, match="divided by 255"):
+        b = pred.prepare(eight)
+    assert pred.config()["intensity_scale_resolved"] == 255.0
+    np.testing.assert_array_equal(a[:, :3], b[:, :3])
+    np.testing.assert_allclose(a[:, 3], b[:, 3], atol=0.003)
+    assert b[:, 3].max() <= 1.0
+
+
+def test_weights_of_another_input_contract_are_refused_naming_the_file(tmp_path):
+    path = _weights(tmp_path, "small_c2f", **{**C2F_TINY, "input": {"num_points": 512, "in_features": 2}})
+    with pytest.raises(EliotError, match="2 point features") as exc:
+        EliotPredictor(EliotConfig(weights=path, device="cpu"))
+    assert str(path) in str(exc.value)
+
+
+def test_coarse_pass_outputs_and_gradients(rng):
+    torch.manual_seed(0)
+    model = build_model(load_model_config("small_c2f", **C2F_TINY)).train()
+    p, q, dq_gt, _ = rigid_pairs(rng, 2, 512)
+    out = model(p[..., :3].contiguous(), q[..., :3].contiguous())
+    assert out["dq_init"].shape == (2, 8) and out["q_hat_init"].shape == (2, 32, 3)
+    assert out["keypoints_init"].shape == (2, 32, 3) and out["dq"].shape == (2, 8)
+    (out["dq_init"].sum() + out["dq"].sum()).backward()
+    grads = [p_.grad for p_ in model.coarse.parameters()]
+    assert all(g is not None for g in grads) and any(g.abs().sum() > 0 for g in grads)
