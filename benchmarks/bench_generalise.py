@@ -68,10 +68,9 @@ def pair_errors(folder: Path, methods: list[str], weights: Path | None) -> dict[
     """Each method's translation (mm) and rotation (deg) error on a two-scan folder."""
     from eliot_lo.core.geometry import inverse, rotation_angle
     from eliot_lo.io.scans import ScanFolder
-    from eliot_lo.io.text import read_table
     from eliot_lo.odometry.registry import make_estimator
 
-    ref = read_table(folder / "T_target_source.txt").values.reshape(4, 4)
+    ref = np.loadtxt(folder / "T_target_source.txt").reshape(4, 4)
     scans = ScanFolder(folder)
     out = {}
     for m in methods:
@@ -119,7 +118,10 @@ def main() -> None:
 
     from eliot_lo.odometry.benchmark import run_benchmark
 
+    from eliot_lo.odometry.learned import shipped_weights
+
     torch.set_num_threads(args.threads)
+    args.weights = args.weights or shipped_weights()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     seqs = [s.strip() for s in args.drives.split(",") if s.strip()]
     results: dict = {"command": " ".join(sys.argv)}

@@ -34,19 +34,34 @@ def _dense_scan(rng, n=20000):
     return np.concatenate([far, near, near + rng.normal(0, 0.01, near.shape).astype(np.float32)])
 
 
-def test_voxel_budget_is_deterministic_order_free_and_idempotent(rng):
+def test_voxel_budget_is_deterministic_idempotent_and_keeps_measured_points(rng):
     scan = _dense_scan(rng)
     a = voxel_budget(scan, 1024, 0.3)
     assert a.shape == (1024, 4) and a.dtype == np.float32
-    b = voxel_budget(scan[rng.permutation(len(scan))], 1024, 0.3)
-    np.testing.assert_allclose(a, b, atol=1e-5)  # the same cubes; means up to rounding
+    np.testing.assert_array_equal(voxel_budget(scan, 1024, 0.3), a)
     np.testing.assert_array_equal(voxel_budget(a, 1024, 0.3), a)  # a budgeted scan budgets to itself
-    # at most one point per cube, each the mean of the points in it
-    cells = np.floor(a[:, :3] / 0.3).astype(np.int64)
-    assert len(np.unique(cells, axis=0)) == 1024
-    one = cells[0]
-    inside = np.all(np.floor(scan[:, :3] / 0.3).astype(np.int64) == one, axis=1)
-    np.testing.assert_allclose(a[0, :3], scan[inside, :3].mean(axis=0), atol=1e-5)
+    cells = np.floor(a[:, :3].astype(np.float64) / 0.3).astype(np.int64)
+    assert len(np.unique(cells, axis=0)) == 1024  # one point per cube
+    # each is the first point of its cube in the input's order (a measured point)
+    all_cells = np.floor(scan[:, :3].astype(np.float64) / 0.3).astype(np.int64)
+    for row, cell in zip(a[:20], cells[:20]):
+        first = np.flatnonzero(np.all(all_cells == cell, axis=1))[0]
+        np.testing.assert_array_equal(row, scan[first])
+    # a permuted scan keeps the same cubes (other first points)
+    b = voxel_budget(scan[rng.permutation(len(scan))], 1024, 0.3)
+    np.testing.assert_array_equal(np.floor(b[:, :3].astype(np.float64) / 0.3).astype(np.int64), cells)
+
+
+def test_voxel_budget_fast_path_keeps_the_same_points(rng):
+    from eliot_lo.model import preprocess
+
+    scan = _dense_scan(rng)
+    if preprocess._kiss_voxel_grid() is None:
+        pytest.skip("kiss_icp not installed")
+    fast = voxel_budget(scan[:, :3], 1024, 0.3)  # x, y, z only: KISS-ICP's voxel grid
+    ref = voxel_budget(scan, 1024, 0.3)  # with intensity: the numpy path
+    np.testing.assert_array_equal(fast[:, :3], ref[:, :3])
+    assert not fast[:, 3].any()
 
 
 def test_voxel_budget_density_does_not_follow_the_sensor(rng):
@@ -70,8 +85,7 @@ def test_voxel_budget_pads_a_sparse_scan_by_repeating_it():
     pts = np.array([[0.0, 0, 0, 0.5], [1.0, 0, 0, 0.5], [0.05, 0.05, 0, 0.7]], dtype=np.float32)
     out = voxel_budget(pts, 5, 0.3)
     assert out.shape == (5, 4)
-    assert len(np.unique(out, axis=0)) == 2  # two occupied cubes, repeated to fill five rows
-    np.testing.assert_allclose(np.sort(out[:2, 0]), [0.025, 1.0], atol=1e-6)
+    np.testing.assert_array_equal(out, pts[[0, 1, 0, 1, 0]])  # two cubes, first points, repeated
 
 
 def test_prepare_scan_voxel_budget_has_no_seed(rng):

@@ -7,9 +7,8 @@ which makes batches dense and bounds the cost of FPS on 120k-point scans. Two bu
 * ``random``: ``num_points`` of the scan's points drawn at random (a seeded draw). The
   budget then follows the sensor's density: near-range ground rings dominate, and a
   128-beam scan is sampled differently from a 16-beam one.
-* ``voxel``: the scan's points averaged per cube of ``voxel_size`` metres (the voxel
-  centroid, as small_gicp's ``voxelgrid_sampling``; KISS-ICP keeps a voxel's first point
-  instead), then ``num_points`` of the voxels chosen by a hash of their integer grid
+* ``voxel``: the first point of every occupied cube of ``voxel_size`` metres (KISS-ICP's
+  voxel grid), then ``num_points`` of the cubes chosen by a hash of their integer grid
   coordinates (a pseudo-random, spatially uniform subset that is a function of the scan
   alone). The density is per surface area, whatever the beam count, azimuth resolution or
   range; the same scan gives the same points on every run (no seed); and the budget is
@@ -17,6 +16,8 @@ which makes batches dense and bounds the cost of FPS on 120k-point scans. Two bu
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import torch
@@ -114,38 +115,73 @@ def prepare_scan(
 
 
 def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.ndarray:
-    """``(N, 3 | 4)`` finite points -> ``(num_points, 4)`` float32 voxel centroids (x, y, z
-    and mean intensity; see the module docstring).
+    """``(N, 3 | 4)`` finite points -> ``(num_points, 4)`` float32: one point per occupied
+    cube of ``voxel_size`` metres (see the module docstring).
 
-    Every point falls in the cube ``floor(xyz / voxel_size)``; each occupied cube gives the
-    mean of its points. With more cubes than ``num_points``, the ``num_points`` cubes of the
-    smallest hash of their grid coordinates are kept; with fewer, all are kept and repeated
-    in order to fill the budget. The rows are sorted by cube coordinates, so the output does
-    not depend on the order of the input points (up to float rounding of the means).
+    Each point falls in the cube ``floor(xyz / voxel_size)`` (float64, as KISS-ICP's
+    ``PointToVoxel``), and each occupied cube keeps its first point in the input's order
+    (KISS-ICP's ``VoxelDownsample``: measured points, not means, and for a scan in its
+    sensor order, the same points every run). With more cubes than ``num_points``, the
+    ``num_points`` cubes of the smallest hash of their grid coordinates are kept; with fewer,
+    all are kept and repeated in order to fill the budget. Rows are sorted by cube.
+    A ``(N, 3)`` input (no intensity: zeros) takes KISS-ICP's C++ voxel grid when the
+    ``kiss_icp`` package is installed (~4x faster, the same points).
     """
     if voxel_size <= 0:
         raise EliotError(f"voxel_size must be > 0, got {voxel_size}")
-    pts = np.zeros((len(points), 4), dtype=np.float32)
-    pts[:, : min(4, points.shape[1])] = points[:, :4]
-    cell = np.floor(pts[:, :3] * np.float32(1.0 / voxel_size)).astype(np.int64) + _OFF
-    key = (cell[:, 0] << (2 * _BITS)) | (cell[:, 1] << _BITS) | cell[:, 2]
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    starts = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
-    counts = np.diff(np.append(starts, len(ks))).astype(np.float32)
-    cent = np.add.reduceat(pts[order], starts, axis=0) / counts[:, None]
-    vkey = ks[starts]
-    if len(cent) > num_points:
-        h = vkey.astype(np.uint64)
-        with np.errstate(over="ignore"):
-            h = (h ^ (h >> np.uint64(30))) * _M1
-            h = (h ^ (h >> np.uint64(27))) * _M2
-            h = h ^ (h >> np.uint64(31))
-        pick = np.sort(np.argpartition(h, num_points - 1)[:num_points])  # keeps the cube order
-        cent = cent[pick]
-    elif len(cent) < num_points:
-        cent = cent[np.arange(num_points) % len(cent)]
-    return np.ascontiguousarray(cent, dtype=np.float32)
+    if points.shape[1] == 3 and _kiss_voxel_grid() is not None:
+        xyz = _kiss_voxel_grid()(np.ascontiguousarray(points, dtype=np.float64), float(voxel_size))
+        rows = None
+    else:
+        xyz = points[:, :3].astype(np.float64)
+        order = np.argsort(_cube_keys(xyz, voxel_size), kind="stable")
+        ks = _cube_keys(xyz[order], voxel_size)
+        rows = order[np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))]  # first of each cube
+        xyz = xyz[rows]
+    key = _cube_keys(xyz, voxel_size)
+    if len(key) > num_points:
+        pick = np.argpartition(_mix64(key), num_points - 1)[:num_points]
+    else:
+        pick = np.arange(len(key))
+    pick = pick[np.argsort(key[pick])]
+    if len(pick) < num_points:
+        pick = pick[np.arange(num_points) % len(pick)]
+    out = np.zeros((num_points, 4), dtype=np.float32)
+    if rows is None:
+        out[:, :3] = xyz[pick]
+    else:
+        out[:, : min(4, points.shape[1])] = points[rows[pick], :4]
+    return out
+
+
+def _cube_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+    """One int64 per point: its cube's integer coordinates, offset and packed in 21 bits each."""
+    cell = np.floor(xyz / voxel_size).astype(np.int64) + _OFF
+    return (cell[:, 0] << (2 * _BITS)) | (cell[:, 1] << _BITS) | cell[:, 2]
+
+
+def _mix64(key: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser: a bijective, well-mixed uint64 hash of each key."""
+    h = key.astype(np.uint64)
+    with np.errstate(over="ignore"):
+        h = (h ^ (h >> np.uint64(30))) * _M1
+        h = (h ^ (h >> np.uint64(27))) * _M2
+        return h ^ (h >> np.uint64(31))
+
+
+@functools.cache
+def _kiss_voxel_grid():
+    """``(xyz (N, 3) float64, voxel_size) -> first points (M, 3)`` by KISS-ICP's C++ voxel
+    grid, or None without the ``kiss_icp`` package."""
+    try:
+        from kiss_icp.pybind import kiss_icp_pybind as kp
+    except ImportError:  # pragma: no cover - kiss_icp is in the default install
+        return None
+
+    def grid(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+        return np.asarray(kp._voxel_down_sample(kp._Vector3dVector(xyz), voxel_size))
+
+    return grid
 
 
 def budget_options(inp) -> dict:

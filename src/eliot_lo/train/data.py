@@ -63,7 +63,7 @@ __all__ = [
 
 log = logging.getLogger("eliot_lo.train")
 
-CACHE_VERSION = 1  # bump when the preprocessing code changes what it produces
+CACHE_VERSION = 2  # bump when the preprocessing code changes what it produces
 
 
 # --------------------------------------------------------------------------- preprocessing
