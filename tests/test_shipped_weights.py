@@ -54,3 +54,22 @@ def test_shipped_weights_track_a_held_out_drive(tmp_path):
              for name, p in (("eliot", poses), ("mean", const))}  # fmt: skip
     assert r > 0.9, r
     assert score["eliot"] * 5 <= score["mean"], score
+
+
+def test_shipped_weights_register_the_real_hdl32_pair():
+    """The real HDL-32 pair of koide3/small_gicp (``tests/data/small_gicp_pair``, 0-255
+    intensities), read as a scan folder with the default settings: the network alone is
+    within 30 mm and 0.4 deg of the repository's reference motion."""
+    from eliot_lo.io.scans import ScanFolder
+    from eliot_lo.odometry import make_estimator
+    from eliot_lo.odometry.learned import shipped_weights
+
+    folder = Path(__file__).parent / "data" / "small_gicp_pair"
+    ref = np.loadtxt(folder / "T_target_source.txt")
+    scans = ScanFolder(folder)
+    assert len(scans) == 2
+    est = make_estimator("eliot", weights=shipped_weights())
+    est.register_frame(scans[0])
+    E = G.inverse(ref) @ est.register_frame(scans[1])
+    assert np.linalg.norm(E[:3, 3]) < 0.030, E[:3, 3]
+    assert np.degrees(G.rotation_angle(E[:3, :3])) < 0.4

@@ -72,7 +72,9 @@ class InputConfig(_Section):
     min_range: float | None = Field(None, ge=0.0, description="drop points closer than this (m)")
     max_range: float | None = Field(None, gt=0.0, description="drop points farther than this (m)")
     in_features: int = Field(1, ge=0, description=(
-        "Point features after x, y, z fed to the set abstraction (1 = intensity)."))
+        "Point features after x, y, z fed to the set abstraction: 1 = intensity, on [0, 1] "
+        "(the eliot method maps stored intensities onto it, EliotConfig.intensity_scale); "
+        "0 = geometry only (intensity scales differ by sensor and driver)."))
     ground_share: float | None = Field(None, gt=0.0, le=1.0, description=(
         "Ground-aware point budget (not in the paper; the learning issue's item 3b): at most "
         "this share of num_points is drawn from points below ground_z, the rest from the points "

@@ -18,7 +18,8 @@ features, same pairs), and a frame is skipped in either mode by the same rules (
 estimator base's skip and error policy: e.g. a scan that the range crop empties).
 
 Choices the paper leaves open, all settings of :class:`EliotConfig`: the device, the point
-budget (default: the model's ``input.num_points``), the seed of the point subsampling, and
+budget (default: the model's ``input.num_points``), the seed of a random point budget, the
+scale of stored intensities for weights that take intensity (``intensity_scale``), and
 what happens after an unreadable frame (the network is given the last registered scan and
 the next one, i.e. it predicts the motion over the gap directly).
 
@@ -128,7 +129,9 @@ class EliotConfig(BaseModel):
     device: str = Field("auto", description="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:1', ...")
     num_points: int | None = Field(None, ge=1, description="point budget per scan; None: the model's")
     batch_size: int = Field(1, ge=1, description="scans per batch in the offline batched mode")
-    seed: int = Field(0, description="seed of the point subsampling (frame k uses seed + k)")
+    seed: int = Field(0, description=(
+        "seed of the point subsampling of weights with the random budget (frame k uses seed + k); "
+        "the voxel budget (model input.budget 'voxel', the shipped weights) has no seed"))
     num_threads: int | None = Field(None, ge=1, description="torch CPU threads; None: torch's default")
     intensity_scale: float | Literal["auto"] = Field("auto", description=(
         "for weights that take intensity (model input.in_features 1, in [0, 1]): the stored "
