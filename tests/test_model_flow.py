@@ -48,7 +48,7 @@ def test_flow_model_output_and_gradients(flow_model, rng):
     out = model(p, q)
     assert out["dq"].shape == (2, 8) and out["q_hat"].shape == (2, 64, 3)
     assert torch.allclose(out["dq"][:, :4].norm(dim=-1), torch.ones(2), atol=1e-5)
-    assert model.decoder is None and model.query_proj is None  # the Kabsch head reads the encoder
+    assert model.decoder is None and not hasattr(model, "query_proj")  # the Kabsch head reads the encoder
     loss = (out["dq"] - dq_gt).norm(dim=-1).mean() + (out["q_hat"] - p[..., :64, :3]).norm(dim=-1).mean()
     loss = loss + (out["dq_coarse"] - dq_gt).norm(dim=-1).mean()  # the first pass, supervised alike
     model.zero_grad()

@@ -9,10 +9,12 @@ Typical use::
 """
 
 from eliot_lo.model.config import ModelConfig, load_model_config
-from eliot_lo.model.eliot import ELiOT, ScanFeatures, build_model, pair_autocast
+from eliot_lo.model.eliot import CorrespondenceELiOT, ELiOT, PairNetwork, ScanFeatures, build_model, pair_autocast
 
 __all__ = [
+    "CorrespondenceELiOT",
     "ELiOT",
+    "PairNetwork",
     "ModelConfig",
     "ScanFeatures",
     "build_model",

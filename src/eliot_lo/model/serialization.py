@@ -89,6 +89,7 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
     cfg = read_config(path)
     state = load_file(str(path), device="cpu")
     model = build_model(cfg)
+    state = model.upgrade_state(dict(state))
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
