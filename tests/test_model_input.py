@@ -98,6 +98,29 @@ def test_prepare_scan_voxel_budget_has_no_seed(rng):
         prepare_scan(scan, 512, budget="grid")
 
 
+def test_voxel_budget_drops_the_no_return_marker(rng):
+    scan = street_cloud(rng, 3000)
+    zeros = np.zeros((500, 4), dtype=np.float32)  # an organised cloud's missing returns
+    a = prepare_scan(scan, 512, budget="voxel", voxel_size=0.3)
+    b = prepare_scan(np.concatenate([zeros, scan]), 512, budget="voxel", voxel_size=0.3)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_network_parameter_order_is_the_one_of_training_checkpoints():
+    """Optimizer states in checkpoints are stored by parameter position: the modules of each
+    network keep the order they were trained in."""
+
+    def order(name):
+        seen = []
+        for key, _ in build_model(load_model_config(name)).named_parameters():
+            if key.split(".")[0] not in seen:
+                seen.append(key.split(".")[0])
+        return seen
+
+    assert order("small_c2f") == ["sa", "flow", "refine", "coarse", "irfe_proj", "encoder", "head"]
+    assert order("kitti") == ["sa", "irfe_proj", "encoder", "query_proj", "decoder", "head"]
+
+
 def test_auto_intensity_scale_and_unit_intensity():
     assert auto_intensity_scale(np.array([0.0, 0.3, 1.0], dtype=np.float32)) == 1.0
     with pytest.warns(UserWarning, match="divided by 255"):

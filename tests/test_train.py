@@ -18,7 +18,9 @@ from eliot_lo.core.geometry import (
 )
 from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import open_sequences
-from eliot_lo.train.augment import PairAugmenter, perturb_p, perturb_q, point_noise, random_rigid_motion, yaw_pair
+from eliot_lo.train.augment import (
+    PairAugmenter, perturb_p, perturb_q, point_noise, random_rigid_motion, remount_pair, yaw_pair,
+)
 from eliot_lo.train.config import AugmentConfig, OptimConfig, load_experiment_config
 from eliot_lo.train.data import (
     EpochSampler,
@@ -124,6 +126,10 @@ def test_perturbations_keep_label_consistent(rng):
     np.testing.assert_array_equal(q4[:, 3], q[:, 3])  # intensity kept
     # a wrong update (the inverse) would not match the points
     assert not np.allclose(transform_points(T @ T_pert, q2)[:, :3], p[:, :3], atol=1e-2)
+    S = random_rigid_motion(rng, np.deg2rad(3), 0.6)  # another sensor mount
+    p5, q5, T5 = remount_pair(p, q, T, S)
+    np.testing.assert_allclose(transform_points(T5, q5)[:, :3], p5[:, :3], atol=1e-4)
+    assert not np.allclose(T5, T, atol=1e-3)
 
 
 def test_augmenter_consistent_and_seeded(rng):

@@ -80,17 +80,16 @@ class CorrespondenceELiOT(PairNetwork):
         config: ModelConfig | None = None,
     ):
         width = 2 * sa.out_dim + flow.out_dim + 3 + 4
-        super().__init__(sa, irfe_pos, nn.Linear(width, enc_dim), encoder, point_order=point_order, config=config)
-        self.flow = flow
+        super().__init__(sa, irfe_pos, nn.Linear(width, enc_dim), encoder, point_order=point_order, config=config,
+                         stages={"flow": flow, "refine": refine, "coarse": coarse})  # fmt: skip
         self.flow_points = int(flow_points)
-        self.refine = refine
-        self.coarse = coarse
         if isinstance(head, PoseHead):
             if decoder is None or dec_pos is None or dec_dim is None or n_query is None:
                 raise EliotError("the regression head reads the decoder: give decoder, dec_pos, dec_dim, n_query")
             self._init_decoder(decoder, dec_pos, head, enc_dim=enc_dim, dec_dim=dec_dim, n_query=n_query,
                                memory_pos=memory_pos, dec_init=dec_init)  # fmt: skip
         else:
+            self.decoder = None
             self.head = head
 
     def upgrade_state(self, state: dict, prefix: str = "") -> dict:

@@ -129,7 +129,8 @@ def hash_order(points: Tensor) -> Tensor:
 class PairNetwork(nn.Module):
     """The shared encoder of both ELiOT networks (see the module docstring).
 
-    ``irfe_proj`` maps the subclass's IRFE token to the encoder width ``d``; ``config`` is
+    ``irfe_proj`` maps the subclass's IRFE token to the encoder width ``d``; ``stages``: the
+    subclass's modules that make the token (registered after ``irfe_pos``); ``config`` is
     the :class:`ModelConfig` the network was built from (kept for export).
     """
 
@@ -140,15 +141,19 @@ class PairNetwork(nn.Module):
         irfe_proj: nn.Linear,
         encoder: TransformerEncoder,
         *,
+        stages: dict[str, nn.Module | None] | None = None,
         point_order: str = "hash",
         config: ModelConfig | None = None,
     ):
         super().__init__()
         self.sa = sa
         self.irfe_pos = irfe_pos
+        # a subclass's own modules come before the token projection: the registration order
+        # is the parameter order, which optimizer states in training checkpoints rely on
+        for name, module in (stages or {}).items():
+            setattr(self, name, module)
         self.irfe_proj = irfe_proj
         self.encoder = encoder
-        self.decoder: TransformerDecoder | None = None
         self.point_order = point_order
         self.config = config
 

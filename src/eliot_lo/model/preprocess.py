@@ -50,7 +50,9 @@ def prepare_scan(
     torch out on the same device).
 
     1. rows with NaN / Inf in any used column are dropped;
-    2. points with Euclidean range ``< min_range`` or ``> max_range`` are dropped;
+    2. points with Euclidean range ``< min_range`` or ``> max_range`` are dropped, and with
+       the voxel budget points at exactly (0, 0, 0), the no-return marker of organised
+       clouds (drivers that keep every beam and column write it for a missing return);
     3. fixed budget: ``num_points`` distinct points drawn at random when there are enough;
        otherwise all points are kept and the rest is drawn with replacement. The drawn
        points keep the scan's own order (for KITTI files: the sensor's beam / azimuth
@@ -86,6 +88,8 @@ def prepare_scan(
     n_finite = int(keep.sum())
     if min_range is not None or max_range is not None:
         keep &= range_mask(arr[:, :3].astype(np.float32, copy=False), min_range, max_range, squared=True)
+    if budget == "voxel":  # (0, 0, 0): the no-return marker of organised clouds
+        keep &= np.any(arr[:, :3] != 0, axis=1)
     idx = np.flatnonzero(keep)
     if len(idx) == 0:
         why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"

@@ -11,6 +11,8 @@ into P) and keep the label consistent with the points:
   new label is ``T_P_Q' = T_P_Q @ inv(T_pert)``.
 * :func:`perturb_p` applies ``T_pert`` to P: ``T_P'_Q = T_pert @ T_P_Q``.
 * :func:`yaw_pair` rotates both clouds by the same ``R``: ``T_P'_Q' = R @ T_P_Q @ inv(R)``.
+* :func:`remount_pair` moves both clouds by the same ``S`` (a sensor mounted higher or lower
+  and tilted): ``T_P'_Q' = S @ T_P_Q @ inv(S)``, as the yaw.
 * :func:`point_noise` adds clipped Gaussian noise to the coordinates (label unchanged).
 
 Everything is numpy (float32 points, float64 transforms) and draws from an explicit
@@ -30,6 +32,7 @@ __all__ = [
     "perturb_q",
     "point_noise",
     "random_rigid_motion",
+    "remount_pair",
     "yaw_pair",
 ]
 
@@ -68,6 +71,15 @@ def yaw_pair(
     return transform_points(R, points_p), transform_points(R, points_q), R @ T_p_q @ inverse(R)
 
 
+def remount_pair(
+    points_p: np.ndarray, points_q: np.ndarray, T_p_q: np.ndarray, S: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Both clouds seen from a sensor moved by ``inv(S)`` (points ``S @ x``); label
+    ``S @ T_P_Q @ inv(S)``. With ``S`` a height offset and a small roll / pitch, the pair of
+    a sensor mounted at another height and tilt on the same vehicle."""
+    return transform_points(S, points_p), transform_points(S, points_q), S @ T_p_q @ inverse(S)
+
+
 def point_noise(points: np.ndarray, std: float, clip: float, rng: np.random.Generator) -> np.ndarray:
     """Add ``N(0, std^2)`` noise, clipped to ``[-clip, clip]``, to x, y, z (intensity kept)."""
     out = np.array(points, dtype=np.float32, copy=True)
@@ -83,7 +95,8 @@ def point_noise(points: np.ndarray, std: float, clip: float, rng: np.random.Gene
 class PairAugmenter:
     """Apply :class:`~eliot_lo.train.config.AugmentConfig` to a pair.
 
-    Order: rigid perturbation of one cloud, then the shared yaw, then point noise (noise is
+    Order: rigid perturbation of one cloud, then the shared yaw, the shared mount change,
+    then point noise (noise is
     a sensor effect and does not change the label). ``__call__(p, q, T_p_q, rng)`` returns
     ``(p', q', T_p'_q')``; the caller owns the generator (the pair dataset seeds it by
     ``(seed, epoch, index)``).
@@ -112,6 +125,11 @@ class PairAugmenter:
         if cfg.yaw_prob > 0.0 and rng.uniform() < cfg.yaw_prob:
             yaw = rng.uniform(-np.deg2rad(cfg.yaw_max_deg), np.deg2rad(cfg.yaw_max_deg))
             p, q, T = yaw_pair(p, q, T, yaw)
+        if cfg.mount_prob > 0.0 and rng.uniform() < cfg.mount_prob:
+            tilt = np.deg2rad(cfg.mount_max_tilt_deg)
+            R = axis_angle_to_matrix(np.array([rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt), 0.0]))
+            S = make_se3(R, np.array([0.0, 0.0, rng.uniform(-cfg.mount_max_height, cfg.mount_max_height)]))
+            p, q, T = remount_pair(p, q, T, S)
         p = point_noise(p, cfg.point_noise_std, cfg.point_noise_clip, rng)
         q = point_noise(q, cfg.point_noise_std, cfg.point_noise_clip, rng)
         return p, q, T

@@ -128,6 +128,9 @@ class AugmentConfig(_Section):
       label is updated to match: ``T_P_Q' = T_P_Q @ inv(T_pert)``, ``T_P'_Q = T_pert @ T_P_Q``.
     * With probability ``yaw_prob``, both clouds are rotated by the same yaw ``R`` (uniform
       in ``[-yaw_max_deg, yaw_max_deg]``) and the label conjugated: ``R @ T_P_Q @ inv(R)``.
+    * With probability ``mount_prob``, both clouds are moved by the same ``S`` (height offset
+      up to ``mount_max_height``, roll and pitch up to ``mount_max_tilt_deg``), the label
+      conjugated alike: another sensor mount.
 
     Every draw comes from ``numpy.random.default_rng((seed, epoch, index))``, so a pair is
     augmented the same way after a resume and on any number of workers or GPUs.
@@ -142,6 +145,13 @@ class AugmentConfig(_Section):
     perturb_max_translation: float = Field(default=0.5, ge=0.0)
     yaw_prob: float = Field(default=0.0, ge=0.0, le=1.0)
     yaw_max_deg: float = Field(default=180.0, ge=0.0, le=180.0)
+    mount_prob: float = Field(default=0.0, ge=0.0, le=1.0, description=(
+        "probability of seeing the pair from another sensor mount: both clouds shifted in "
+        "height by up to mount_max_height and tilted (roll and pitch) by up to "
+        "mount_max_tilt_deg, the label conjugated; keeps a network off the simulator's one "
+        "mounting height (1.73 m)"))
+    mount_max_height: float = Field(default=0.5, ge=0.0, description="m")
+    mount_max_tilt_deg: float = Field(default=3.0, ge=0.0, le=45.0)
 
 
 class OptimConfig(_Section):

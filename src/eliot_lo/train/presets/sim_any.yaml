@@ -9,6 +9,9 @@
 # * validation on HDL-64 along KITTI 07 and a VLP-16 random drive (21).
 # * losses as sim_cpu_flow's, and the coarse pass supervised alike (w_init).
 # * one thread: one process per core is steadier on a shared 2-core machine.
+# * the sensor mount augmentation (augment.mount_*): the real HDL-32 pair of
+#   tests/data/small_gicp_pair sits ~2.3 m above its ground; without it the network keyed
+#   on the simulator's one mounting height.
 name: sim_any
 model: small_c2f             # eliot_lo/model/presets/small_c2f.yaml
 data:
@@ -25,6 +28,9 @@ augment:
   perturb_cloud: q
   perturb_max_rotation_deg: 1.0
   perturb_max_translation: 0.2
+  mount_prob: 0.5            # other sensor heights and tilts than the simulator's 1.73 m
+  mount_max_height: 0.6
+  mount_max_tilt_deg: 3.0
 loss:
   w_d: 1.0
   w_r: 10.0
