@@ -50,9 +50,7 @@ def prepare_scan(
     torch out on the same device).
 
     1. rows with NaN / Inf in any used column are dropped;
-    2. points with Euclidean range ``< min_range`` or ``> max_range`` are dropped, and with
-       the voxel budget points at exactly (0, 0, 0), the no-return marker of organised
-       clouds (drivers that keep every beam and column write it for a missing return);
+    2. points with Euclidean range ``< min_range`` or ``> max_range`` are dropped;
     3. fixed budget: ``num_points`` distinct points drawn at random when there are enough;
        otherwise all points are kept and the rest is drawn with replacement. The drawn
        points keep the scan's own order (for KITTI files: the sensor's beam / azimuth
@@ -88,8 +86,6 @@ def prepare_scan(
     n_finite = int(keep.sum())
     if min_range is not None or max_range is not None:
         keep &= range_mask(arr[:, :3].astype(np.float32, copy=False), min_range, max_range, squared=True)
-    if budget == "voxel":  # (0, 0, 0): the no-return marker of organised clouds
-        keep &= np.any(arr[:, :3] != 0, axis=1)
     idx = np.flatnonzero(keep)
     if len(idx) == 0:
         why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"
@@ -127,12 +123,19 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
     (KISS-ICP's ``VoxelDownsample``: measured points, not means, and for a scan in its
     sensor order, the same points every run). With more cubes than ``num_points``, the
     ``num_points`` cubes of the smallest hash of their grid coordinates are kept; with fewer,
-    all are kept and repeated in order to fill the budget. Rows are sorted by cube.
+    all are kept and repeated in order to fill the budget. Rows are sorted by cube. Points
+    at exactly (0, 0, 0) are left out: drivers that keep every beam and column of an
+    organised cloud write it for a missing return.
     A ``(N, 3)`` input (no intensity: zeros) takes KISS-ICP's C++ voxel grid when the
     ``kiss_icp`` package is installed (~4x faster, the same points).
     """
     if voxel_size <= 0:
         raise EliotError(f"voxel_size must be > 0, got {voxel_size}")
+    at_origin = ~np.any(points[:, :3] != 0, axis=1)
+    if at_origin.any():  # (0, 0, 0): the no-return marker of organised clouds
+        points = points[~at_origin]
+        if len(points) == 0:
+            raise EliotError("empty scan after preprocessing (every point at the origin: no returns)")
     if points.shape[1] == 3 and _kiss_voxel_grid() is not None:
         xyz = _kiss_voxel_grid()(np.ascontiguousarray(points, dtype=np.float64), float(voxel_size))
         rows = None
