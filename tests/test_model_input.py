@@ -82,7 +82,7 @@ def test_voxel_budget_density_does_not_follow_the_sensor(rng):
 
 
 def test_voxel_budget_pads_a_sparse_scan_by_repeating_it():
-    pts = np.array([[0.0, 0, 0, 0.5], [1.0, 0, 0, 0.5], [0.05, 0.05, 0, 0.7]], dtype=np.float32)
+    pts = np.array([[0.01, 0, 0, 0.5], [1.0, 0, 0, 0.5], [0.05, 0.05, 0, 0.7]], dtype=np.float32)
     out = voxel_budget(pts, 5, 0.3)
     assert out.shape == (5, 4)
     np.testing.assert_array_equal(out, pts[[0, 1, 0, 1, 0]])  # two cubes, first points, repeated
