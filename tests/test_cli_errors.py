@@ -97,8 +97,16 @@ def test_benchmark_refuses_nonempty_results_before_running(capsys, tmp_path):
     stale.write_text("old\n")
     # a missing data root would be the next error: the results folder is checked first
     rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
-    one_line_error(rc, err, f"{stale.parent}: results folder is not empty", "--overwrite")
+    one_line_error(rc, err, f"{tmp_path / 'res'}: --out: folder is not empty", "--overwrite")
     assert stale.read_text() == "old\n"
+
+
+def test_benchmark_refuses_any_nonempty_out_without_overwrite(capsys, tmp_path):
+    notes = tmp_path / "res" / "notes.txt"  # not a results folder of the run, still replaced by none
+    notes.parent.mkdir()
+    notes.write_text("mine\n")
+    rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
+    one_line_error(rc, err, f"{notes.parent}: --out: folder is not empty", "--overwrite")
 
 
 # ------------------------------------------------------------------ unforeseen OS errors

@@ -11,8 +11,9 @@ Signals. SIGINT and SIGTERM are handled alike: the running command is interrupte
 :class:`Terminated` (a ``KeyboardInterrupt``), so every ``finally`` / ``except
 BaseException`` cleanup runs and removes the command's temporary output folder; then one
 line is printed and the exit code is 130 (SIGINT) or 143 (SIGTERM, 128 + 15), as a shell
-reports a process killed by that signal. Training keeps its last complete checkpoint (they
-are written atomically). Warnings are printed as one line each, ``eliot: warning: ...``.
+reports a process killed by that signal. Nothing is committed after a signal, even when
+the interrupted code swallowed the exception (see :mod:`eliot_lo.io.atomic`). Training
+keeps its last complete checkpoint (they are written atomically). Warnings are printed as one line each, ``eliot: warning: ...``.
 """
 
 from __future__ import annotations
@@ -83,10 +84,20 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError:  # pragma: no cover - older typer
         from click.exceptions import ClickException
 
-    received: list[int] = []  # the signals that interrupted the command
+    from eliot_lo.io.atomic import reset_signals, signals_received
+
+    reset_signals()
+    try:
+        return _run(argv, signals_received(), ClickException)
+    finally:  # the next command (in the same process) starts with none
+        reset_signals()
+
+
+def _run(argv: list[str] | None, received: list[int], ClickException: type) -> int:
+    """Run the command; ``received``: the signals noted while it ran."""
     try:
         try:
-            with _signals_interrupt(received), _one_line_warnings():
+            with _signals_interrupt(), _one_line_warnings():
                 rv = app(args=argv, standalone_mode=False)
         except BaseException:
             if received:  # whatever the interrupted code turned the interrupt into
@@ -118,18 +129,21 @@ def _interrupted(signum: int, argv: list[str] | None) -> int:
 
 
 @contextlib.contextmanager
-def _signals_interrupt(received: list[int]):
+def _signals_interrupt():
     """SIGTERM raises :class:`Terminated` in the main thread (like SIGINT's
-    ``KeyboardInterrupt``); the previous handlers are restored afterwards. ``received``
-    records the signals, so the exit code is right even when the interrupted code reports
-    the interrupt otherwise (Lightning turns it into ``sys.exit(1)``)."""
+    ``KeyboardInterrupt``); the previous handlers are restored afterwards. The handlers note
+    the signals (:func:`eliot_lo.io.atomic.record_signal`), so the exit code is right
+    even when the interrupted code reports the interrupt otherwise (Lightning turns it into
+    ``sys.exit(1)``) or swallows it, and nothing is committed after one."""
+    from eliot_lo.io.atomic import record_signal
+
     def on_sigterm(signum, frame):
-        received.append(signal.SIGTERM)
-        raise Terminated()
+        if record_signal(signal.SIGTERM):  # else: inside a commit, raised when it ends
+            raise Terminated()
 
     def on_sigint(signum, frame):
-        received.append(signal.SIGINT)
-        raise KeyboardInterrupt()
+        if record_signal(signal.SIGINT):
+            raise KeyboardInterrupt()
 
     try:
         previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_sigterm)}

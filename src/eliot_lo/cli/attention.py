@@ -33,10 +33,13 @@ def attention(
     from eliot_lo.odometry.attention import render_attention
     from eliot_lo.odometry.learned import EliotPredictor
 
-    check_output_file(out, "--out")
+    from eliot_lo.cli._paths import check_not_input, dataset_inputs
+
+    check_output_file(out, "--out", inputs=[data, weights])
     if not Path(weights).is_file():
         raise EliotError("weights not found", path=weights)
     with open_dataset(data, sequence=sequence, topic=topic) as dataset:
+        check_not_input(out, "--out", dataset_inputs(data, dataset), folder=False)
         n = len(dataset)
         if not 0 <= frame < n - 1:
             raise EliotError(f"--frame must be in 0..{n - 2} (the pair K, K+1 of {n} scans), got {frame}")

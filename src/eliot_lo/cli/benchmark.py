@@ -42,9 +42,9 @@ def benchmark(
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
     from eliot_lo.odometry.registry import METHOD_TABLE, load_method_options, method_name, options_by_method
 
-    check_output_file(json_path, "--json")
-    check_output_file(markdown, "--markdown")
-    check_output_dir(out, "--out")
+    check_output_file(json_path, "--json", inputs=[data, config, weights])
+    check_output_file(markdown, "--markdown", inputs=[data, config, weights])
+    check_output_dir(out, "--out", overwrite=overwrite, inputs=[data, config, weights])
     options = options_by_method(load_method_options(config), path=config) if config is not None else {}
     names = [method_name(m) for m in parse_list(methods)]
     learned = [m for m in names if METHOD_TABLE[m].learned]

@@ -59,8 +59,8 @@ def evaluate(
     from eliot_lo.io.atomic import atomic_write_text
     from eliot_lo.io.kitti import read_poses
 
-    check_output_file(json_path, "--json")
-    check_output_dir(plots, "--plots")
+    check_output_file(json_path, "--json", inputs=[gt, est])
+    check_output_dir(plots, "--plots", inputs=[gt, est])
     ids = _parse_ids(sequences)
     pairs_paths, skipped = _resolve_pairs(gt, est, ids)
     pairs, notes, inputs = {}, [], {}

@@ -18,6 +18,6 @@ def export(
     from eliot_lo.cli._paths import check_output_file
     from eliot_lo.train.trainer import export_checkpoint
 
-    check_output_file(out, "--out")  # before the checkpoint is read
+    check_output_file(out, "--out", inputs=[checkpoint])  # before the checkpoint is read
     path = export_checkpoint(checkpoint, out)
     typer.echo(f"wrote {path} and {path.with_suffix('.json')}")

@@ -46,7 +46,7 @@ def odometry(
     from rich.console import Console
 
     from eliot_lo.cli._options import frame_range, method_thread_options, resolve_threads, torch_threads
-    from eliot_lo.cli._paths import check_output_dir
+    from eliot_lo.cli._paths import check_not_input, check_output_dir, dataset_inputs
     from eliot_lo.errors import EliotError
     from eliot_lo.io.dataset import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
@@ -74,6 +74,7 @@ def odometry(
     options = method_thread_options(key, n_threads, options, override=threads is not None)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:
+        check_not_input(out, "--out", [config, weights, *dataset_inputs(data, dataset)], folder=True)
         selection = frame_range(frames, len(dataset)) or range(len(dataset))
         with torch_threads(n_threads, needed=learned):
             estimator = make_estimator(key, **options)

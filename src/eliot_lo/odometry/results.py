@@ -43,7 +43,7 @@ import yaml
 
 from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
-from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text, make_temp_dir, replace_dir
+from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text, make_temp_dir, remove_stale, replace_dir
 
 __all__ = ["OdometryResult", "check_results_dir", "output_frames", "write_results"]
 
@@ -142,10 +142,11 @@ def write_results(result: OdometryResult, out_dir: str | Path, *, overwrite: boo
     the PNG figures, when there is ground truth) -> ``out_dir``."""
     dest = check_results_dir(out_dir, overwrite=overwrite)  # again: it may have changed
     dest.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale(dest)
     out = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest)
     try:
         _write_into(out, result, plots=plots)
-        replace_dir(out, dest)
+        replace_dir(out, dest, overwrite=overwrite)
     finally:
         shutil.rmtree(out, ignore_errors=True)
     return dest

@@ -21,6 +21,7 @@ written as they are simulated, so memory does not grow with the sequence length.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import time as _time
@@ -29,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from eliot_lo.errors import EliotError
-from eliot_lo.io.atomic import make_temp_dir, replace_dir
+from eliot_lo.io.atomic import commit, make_temp_dir, remove_stale, replace_dir
 from eliot_lo.sim.config import SensorConfig, WorldConfig, load_sensor_config
 from eliot_lo.sim.sensor import LidarSensor, Scan, constant_velocity
 from eliot_lo.sim.surfaces import SEMANTIC_KITTI_IDS
@@ -184,9 +185,11 @@ def simulate_sequence(
     )
     calib = kitti_calib_00_02()
     seq_parent = root / "sequences"
+    made = [d for d in (root, seq_parent, root / "poses") if not d.exists()]  # removed on failure
     seq_parent.mkdir(parents=True, exist_ok=True)
     (root / "poses").mkdir(parents=True, exist_ok=True)
-    tmp = make_temp_dir(seq_parent, f".{seq}.tmp-")
+    remove_stale(seq_parent / seq)
+    tmp = make_temp_dir(seq_parent, f".{seq}.tmp-", dest=seq_parent / seq)
     tmp_poses = tmp / "poses.txt"
     try:
         velo = tmp / "velodyne"
@@ -203,12 +206,21 @@ def simulate_sequence(
                 if labels:
                     write_label_file(tmp / "labels" / f"{k:06d}.label", *semantic_kitti_labels(scan))
                 bar.advance()
-        # commit: the poses file, then the sequence folder (replacing an old one)
+        # commit: the sequence folder (refused when another run wrote it meanwhile, unless
+        # overwrite), then its poses file; a signal in between is held until both are done
         dest = seq_parent / seq
-        os.replace(tmp_poses, root / "poses" / f"{seq}.txt")
-        replace_dir(tmp, dest)
+        with commit():
+            moved = seq_parent / f".{seq}.tmp-{os.getpid()}-poses.txt"  # out of the folder renamed
+            os.replace(tmp_poses, moved)
+            tmp_poses = moved
+            replace_dir(tmp, dest, overwrite=overwrite)
+            os.replace(tmp_poses, root / "poses" / f"{seq}.txt")
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        Path(tmp_poses).unlink(missing_ok=True)
+        for d in reversed(made):  # the folders this call created, when still empty
+            with contextlib.suppress(OSError):
+                d.rmdir()
         raise
     return dest
 
