@@ -113,14 +113,29 @@ def test_bad_poses_file_exit_2_one_line(tmp_path, capsys, bad_line, reason):
     assert not (tmp_path / "r.json").exists()  # nothing half-written
 
 
-def test_shorter_estimate_scores_the_common_prefix_longer_is_an_error(tmp_path, capsys):
-    write_poses(tmp_path / "gt.txt", np.broadcast_to(np.eye(4), (5, 4, 4)))
-    write_poses(tmp_path / "est.txt", np.broadcast_to(np.eye(4), (4, 4, 4)))
+def test_shorter_estimate_file_needs_its_frames_longer_is_an_error(tmp_path, capsys):
+    gt = g.make_se3(t=np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)]))
+    write_poses(tmp_path / "gt.txt", gt)
+    write_poses(tmp_path / "est.txt", gt[1:] @ g.inverse(gt[1]))  # frames 1-4, from the identity
     rc, out, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt", "--json", tmp_path / "r.json")
+    assert rc == 2 and err.count("\n") == 1, err
+    assert f"{tmp_path / 'est.txt'}: 4 poses for 5 ground-truth poses" in err and "--frames A:B" in err
+    assert not (tmp_path / "r.json").exists()
+    rc, out, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt", "--frames", "1:5", "--align", "se3", "--json", tmp_path / "r.json")
     assert rc == 0, err
-    assert "the estimate has 4 of the 5 ground-truth poses: scored frames 0-3 (the common prefix)" in out
+    assert "the estimate has 4 of the 5 ground-truth poses: scored frames 1-4" in out
     data = json.loads((tmp_path / "r.json").read_text())
-    assert data["inputs"]["gt"]["frames"] == [0, 4] and data["sequences"]["gt"]["poses"] == 4
+    assert data["inputs"]["gt"]["frames"] == [1, 5] and data["sequences"]["gt"]["poses"] == 4
+    assert data["sequences"]["gt"]["ate_rmse"] < 1e-9
+    rc, _, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt", "--frames", "0:3")
+    assert rc == 2 and "--frames 0:3 are 3 frames, the estimate has 4 poses" in err, err
+    results = tmp_path / "res"  # a results folder's poses file says where it starts
+    results.mkdir()
+    shutil.copy(tmp_path / "est.txt", results / "poses_kitti.txt")
+    (results / "config.yaml").write_text("dataset:\n  sequence: '00'\n  first_frame: 1\n")
+    rc, out, err = run_cli(capsys, tmp_path / "gt.txt", results / "poses_kitti.txt", "--align", "se3", "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    assert json.loads((tmp_path / "r.json").read_text())["inputs"]["gt"]["frames"] == [1, 5]
     rc, _, err = run_cli(capsys, tmp_path / "est.txt", tmp_path / "gt.txt")  # 5 poses for 4
     assert rc == 2 and err.count("\n") == 1
     assert f"{tmp_path / 'gt.txt'}: 5 poses from frame 0, but ground truth" in err and "longer" in err
@@ -176,3 +191,53 @@ def test_singular_estimate_pose_is_reported(tmp_path, capsys):
     write_poses(tmp_path / "est.txt", np.broadcast_to(np.eye(4), (3, 4, 4)))
     rc, _, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt")
     assert rc == 2 and "gt.txt:5: pose is singular" in err
+
+
+def _two_sequences(tmp_path):
+    gt = g.make_se3(t=np.column_stack([np.arange(30.0), np.zeros(30), np.zeros(30)]))
+    for sid in ("00", "01"):
+        write_poses(tmp_path / "gt" / f"{sid}.txt", gt)
+        write_poses(tmp_path / "est" / f"{sid}.txt", gt)
+    return tmp_path / "gt", tmp_path / "est"
+
+
+def test_evaluate_outputs_appear_together_or_not_at_all(tmp_path, capsys):
+    gt, est = _two_sequences(tmp_path)
+    plots = tmp_path / "plots"
+    (plots / "01_errors.png").mkdir(parents=True)  # a blocked figure path
+    rc, _, err = run_cli(capsys, gt, est, "--json", tmp_path / "r.json", "--plots", plots)
+    assert rc == 2 and err.count("\n") == 1 and "01_errors.png" in err, err
+    assert not (tmp_path / "r.json").exists()
+    assert sorted(p.name for p in plots.iterdir()) == ["01_errors.png"]
+    rc, _, err = run_cli(capsys, gt, est, "--json", tmp_path / "r.json", "--plots", tmp_path / "new" / "plots")
+    assert rc == 0, err
+    assert sorted(p.name for p in (tmp_path / "new" / "plots").iterdir()) == [
+        "00_errors.png", "00_path.png", "01_errors.png", "01_path.png", "avg_errors.png"]
+    assert [p.name for p in tmp_path.rglob(".*")] == []
+
+
+def test_ctrl_c_while_plotting_commits_nothing(tmp_path, capsys, monkeypatch):
+    """matplotlib reports an interrupt in a callback as 'Exception ignored' and goes on."""
+    import os
+    import signal
+
+    import eliot_lo.plots as plots_module
+
+    real = plots_module.plot_error_curves
+    calls = []
+
+    def plot_error_curves(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+            except KeyboardInterrupt:  # swallowed
+                pass
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(plots_module, "plot_error_curves", plot_error_curves)
+    gt, est = _two_sequences(tmp_path)
+    rc, _, err = run_cli(capsys, gt, est, "--json", tmp_path / "r.json", "--plots", tmp_path / "plots")
+    assert rc == 130, err
+    assert not (tmp_path / "r.json").exists() and not (tmp_path / "plots").exists()
+    assert [p.name for p in tmp_path.rglob(".*")] == []

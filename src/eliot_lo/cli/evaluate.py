@@ -9,8 +9,10 @@ has both is evaluated (the devkit skips results without ground truth); ``--seque
 picks ids and makes a missing one an error.
 
 An estimate shorter than its ground truth (a ``--max-frames`` or ``--frames A:B`` run) is
-scored on the frames it covers (the common prefix, or frames A.. of a results folder), and
-the output says so; a longer one is an error. The ATE is without alignment unless
+scored on the frames it covers, and the output says so: a results folder (or its
+``poses_kitti.txt``) says where it starts; for a plain poses file the user says it with
+``--frames A:B`` (B - A poses), else it is an error, as is a longer one. ``--json`` and
+``--plots`` are written like every command's outputs: all of them at the end, or none. The ATE is without alignment unless
 ``--align se3|sim3`` (``eliot odometry`` reports it after SE(3) alignment); the table says
 which.
 """
@@ -49,6 +51,9 @@ def evaluate(
         Frame, typer.Option("--frame", help="Frame of the poses, for the top-view plane (camera: x-z, lidar: x-y).")
     ] = Frame.camera,
     segments: Annotated[bool, typer.Option("--segments", help="Include per-segment errors in the JSON.")] = False,
+    frames: Annotated[
+        str | None, typer.Option("--frames", "-f", help="Ground-truth frames A:B of a shorter EST file (B exclusive).")
+    ] = None,
 ) -> int:
     """Evaluate odometry against ground truth exactly like the KITTI devkit (t_rel %, r_rel deg/100 m)."""
     import json
@@ -56,13 +61,16 @@ def evaluate(
     from eliot_lo.cli._paths import check_output_dir, check_output_file
     from eliot_lo.core.metrics import find_invalid_pose, kitti_evaluate
     from eliot_lo.errors import EliotError
-    from eliot_lo.io.atomic import atomic_write_text
+    from eliot_lo.io.atomic import Staging, atomic_write_text
     from eliot_lo.io.kitti import read_poses
 
     check_output_file(json_path, "--json", inputs=[gt, est])
     check_output_dir(plots, "--plots", inputs=[gt, est])
     ids = _parse_ids(sequences)
     pairs_paths, skipped = _resolve_pairs(gt, est, ids)
+    if plots is not None:  # every figure's path, before any work
+        for name in _plot_names(pairs_paths):
+            check_output_file(plots / name, "--plots")
     pairs, notes, inputs = {}, [], {}
     for sid, (gt_file, est_file) in pairs_paths.items():
         (G, gt_lines), (P, est_lines) = (read_poses(f, return_lines=True) for f in (gt_file, est_file.path))
@@ -70,7 +78,7 @@ def evaluate(
             bad = find_invalid_pose(poses)
             if bad is not None:
                 raise EliotError(f"pose {bad[1]}", path=path, line=int(lines[bad[0]]))
-        first, n = est_file.first_frame, len(P)
+        first, n = _first_frame(est_file, len(P), len(G), frames)
         if first + n > len(G):
             raise EliotError(
                 f"{n} poses from frame {first}, but ground truth {gt_file} has {len(G)}: the estimate is longer",
@@ -89,20 +97,47 @@ def evaluate(
     report = kitti_evaluate(pairs, align=None if align is Align.none else align.value)
 
     _print_table(report, skipped, notes)
-    if json_path is not None:
-        data = report.to_dict(segments=segments)
-        data["inputs"] = inputs
-        data["notes"] = notes
-        atomic_write_text(json_path, json.dumps(data, indent=2, allow_nan=False) + "\n")
-    if plots is not None:
-        from eliot_lo.plots import plot_error_curves, plot_trajectory
+    with Staging() as staged:  # the JSON and the figures appear together, or none of them
+        if json_path is not None:
+            data = report.to_dict(segments=segments)
+            data["inputs"] = inputs
+            data["notes"] = notes
+            atomic_write_text(staged.file(json_path), json.dumps(data, indent=2, allow_nan=False) + "\n")
+        if plots is not None:
+            from eliot_lo.plots import plot_error_curves, plot_trajectory
 
-        plane = "xz" if frame is Frame.camera else "xy"
-        for sid, (G, P) in pairs.items():
-            plot_trajectory(G, P, plots / f"{sid}_path.png", plane=plane, title=f"Sequence {sid}")
-            plot_error_curves(report.sequences[sid].errors, plots / f"{sid}_errors.png", title=f"Sequence {sid}")
-        plot_error_curves(report.pooled, plots / "avg_errors.png", title="All sequences")
+            folder = staged.folder(plots)
+            plane = "xz" if frame is Frame.camera else "xy"
+            for sid, (G, P) in pairs.items():
+                plot_trajectory(G, P, folder / f"{sid}_path.png", plane=plane, title=f"Sequence {sid}")
+                plot_error_curves(report.sequences[sid].errors, folder / f"{sid}_errors.png", title=f"Sequence {sid}")
+            plot_error_curves(report.pooled, folder / "avg_errors.png", title="All sequences")
+        staged.commit()
     return 0
+
+
+def _plot_names(pairs_paths: dict) -> list[str]:
+    """The files ``--plots`` writes (per sequence: path and errors; the pooled errors)."""
+    return [f"{sid}_{kind}.png" for sid in pairs_paths for kind in ("path", "errors")] + ["avg_errors.png"]
+
+
+def _first_frame(est: _Estimate, n: int, n_gt: int, frames: str | None) -> tuple[int, int]:
+    """``(first ground-truth frame, poses)`` of an estimate of ``n`` poses (see the module docs)."""
+    from eliot_lo.cli._options import frame_range
+    from eliot_lo.errors import EliotError
+
+    if frames is None:
+        if n < n_gt and not est.from_results:
+            raise EliotError(
+                f"{n} poses for {n_gt} ground-truth poses: give the frames they are with --frames A:B "
+                "(a results folder of eliot odometry says it itself)",
+                path=est.path,
+            )
+        return est.first_frame, n
+    selection = frame_range(frames, n_gt)
+    if len(selection) != n:
+        raise EliotError(f"--frames {frames} are {len(selection)} frames, the estimate has {n} poses", path=est.path)
+    return selection.start, n
 
 
 def _parse_ids(text: str | None) -> list[str] | None:
@@ -124,6 +159,7 @@ class _Estimate:
     path: Path
     first_frame: int = 0
     frame: str | None = None
+    from_results: bool = False  # a results folder's: first_frame is known
 
 
 def _results_folder(folder: Path) -> tuple[str, _Estimate] | None:
@@ -146,7 +182,8 @@ def _results_folder(folder: Path) -> tuple[str, _Estimate] | None:
     sid = sequence_name(str(dataset.get("sequence") or folder.name))
     first = dataset.get("first_frame", 0)
     frame = cfg.get("poses_kitti_frame")
-    return sid, _Estimate(poses, int(first) if isinstance(first, int) else 0, frame if isinstance(frame, str) else None)
+    first = int(first) if isinstance(first, int) else 0
+    return sid, _Estimate(poses, first, frame if isinstance(frame, str) else None, from_results=True)
 
 
 def _estimate_files(folder: Path) -> dict[str, _Estimate]:
@@ -192,6 +229,8 @@ def _resolve_pairs(gt: Path, est: Path, ids: list[str] | None) -> tuple[dict[str
     for p in (gt, est):
         if not p.exists():
             raise EliotError("not found", path=p)
+    if est.is_file() and est.name == "poses_kitti.txt" and _results_folder(est.parent) is not None:
+        est = est.parent  # the poses file of a results folder: the folder says where it starts
     if gt.is_dir() and not any(gt.glob("*.txt")) and (gt / "poses").is_dir():
         gt = gt / "poses"  # a KITTI root
 

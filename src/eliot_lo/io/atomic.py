@@ -49,6 +49,7 @@ __all__ = [
     "replace_dir",
     "reset_signals",
     "signals_received",
+    "Staging",
 ]
 
 _received: list[int] = []  # the signals reported by record_signal, in order
@@ -259,3 +260,73 @@ def replace_dir(src: str | Path, dest: str | Path, *, overwrite: bool = True) ->
             if not (aside.exists() and src.exists()):  # both there: the put-back failed
                 shutil.rmtree(old, ignore_errors=True)
     return dest
+
+
+class Staging:
+    """Several outputs written under temporary names, made visible together by :meth:`commit`.
+
+    :meth:`file` and :meth:`folder` return where to write each destination. The folders this
+    creates to hold them (missing parents) are removed again when nothing is committed.
+    Use as a context manager: on any exception (or a signal) every temporary is removed and
+    no destination changes; :meth:`commit` (one :func:`commit` block) renames them all.
+    A new or empty destination folder is replaced whole; the files of a non-empty one are
+    added to it (a file of the same name replaced), the rest of it kept.
+    """
+
+    def __init__(self) -> None:
+        self._moves: list[tuple[Path, Path, bool]] = []  # (temporary, destination, whole folder)
+        self._temps: list[Path] = []
+        self._made: list[Path] = []
+
+    def _mkdirs(self, folder: Path) -> None:
+        missing = [p for p in (folder, *folder.parents) if not p.exists()]
+        with _naming(folder):
+            folder.mkdir(parents=True, exist_ok=True)
+        self._made.extend(missing)  # deepest first
+
+    def file(self, dest: str | Path) -> Path:
+        """The temporary file to write instead of ``dest``."""
+        dest = Path(dest)
+        self._mkdirs(dest.parent)
+        tmp = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest.parent)
+        self._temps.append(tmp)
+        self._moves.append((tmp / dest.name, dest, False))
+        return tmp / dest.name
+
+    def folder(self, dest: str | Path) -> Path:
+        """The temporary folder to fill instead of ``dest``."""
+        dest = Path(dest)
+        whole = not dest.is_dir() or not any(dest.iterdir())
+        parent = dest.parent if whole else dest
+        self._mkdirs(parent)
+        tmp = make_temp_dir(parent, f".{dest.name}.tmp-", dest=dest)
+        self._temps.append(tmp)
+        self._moves.append((tmp, dest, whole))
+        return tmp
+
+    def commit(self) -> None:
+        """Make every destination visible (refused after a signal: nothing changes)."""
+        with commit():
+            check_not_interrupted()
+            for tmp, dest, whole in self._moves:
+                if whole:
+                    replace_dir(tmp, dest)
+                elif tmp.is_dir():  # files added to a folder that holds others
+                    for p in sorted(tmp.iterdir()):
+                        with _naming(dest / p.name):
+                            os.replace(p, dest / p.name)
+                else:
+                    with _naming(dest):
+                        os.replace(tmp, dest)
+            self._made.clear()
+
+    def __enter__(self) -> Staging:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for tmp in self._temps:
+            shutil.rmtree(tmp, ignore_errors=True)
+            _TEMP_DIRS.pop(tmp, None)
+        for folder in self._made:  # only folders this made for outputs never committed
+            with contextlib.suppress(OSError):
+                folder.rmdir()
