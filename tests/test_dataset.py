@@ -151,3 +151,16 @@ def test_open_sequences_reports_before_any_work(on_disk, tmp_path):
     with pytest.raises(EliotError, match="benchmark sequence 03 has no ground-truth poses") as err:
         open_sequences(bare, ["3"], what="benchmark")
     assert Path(err.value.path).name == "03.txt"
+
+
+def test_every_dataset_says_what_intensity_means_full_reflectance(tmp_path):
+    from eliot_lo.io.dataset import InMemoryDataset, ScanDataset
+    from eliot_lo.io.kitti import KittiSequence
+
+    from _helpers_train import make_sequence
+
+    assert ScanDataset.intensity_scale is None
+    assert KittiSequence(make_sequence(tmp_path, "00", n_frames=2, points_per_scan=200), "00").intensity_scale == 1.0
+    scans = [np.array([[1, 2, 3, 40000.0]], np.float32)] * 2
+    assert InMemoryDataset(scans).intensity_scale == 65535.0
+    assert InMemoryDataset(scans, intensity_scale=50000.0).intensity_scale == 50000.0

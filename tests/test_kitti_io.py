@@ -74,7 +74,7 @@ def test_calib_round_trip_real_file(kitti_gt_root, tmp_path):
 
 
 def test_calib_tr_velo_to_cam_spelling_and_errors(tmp_path):
-    Tr = np.arange(12.0) / 10
+    Tr = np.hstack([g.rot_z(0.3), [[1.0], [2.0], [3.0]]]).ravel()
     p = tmp_path / "calib.txt"
     p.write_text(
         "P2: " + " ".join(["1"] * 12)
@@ -312,3 +312,29 @@ def test_the_10hz_period_is_the_devkits():
     from eliot_lo.core import metrics
 
     assert kitti.KITTI_FRAME_PERIOD is metrics.KITTI_FRAME_PERIOD == 0.1
+
+
+@pytest.mark.parametrize(
+    "Tr",
+    [
+        np.zeros(12),  # singular
+        2 * np.hstack([g.rot_z(0.3), [[1.0], [2.0], [3.0]]]).ravel(),  # scaled by 2
+        np.concatenate([np.eye(4)[:3].ravel(), [5, 5, 5, 5]]),  # a 4x4 with last row 5 5 5 5
+        np.hstack([np.diag([1.0, 1.0, -1.0]), np.zeros((3, 1))]).ravel(),  # a reflection
+    ],
+)
+def test_a_calibration_that_is_not_rigid_is_bad_input_naming_its_line(tmp_path, Tr):
+    p = tmp_path / "calib.txt"
+    p.write_text("P0: " + " ".join(["1"] * 12) + "\nTr: " + " ".join(map(str, Tr)) + "\n")
+    with pytest.raises(EliotError, match=r"calib.txt:2: Tr is not a rigid transform"):
+        kitti.read_calib(p)
+
+
+def test_a_poses_file_one_line_short_fails_when_the_sequence_opens(tmp_path):
+    from _helpers_train import make_sequence
+
+    root = make_sequence(tmp_path, "07", n_frames=4, points_per_scan=500)
+    poses = root / "poses" / "07.txt"
+    poses.write_text("".join(poses.read_text().splitlines(keepends=True)[:3]))
+    with pytest.raises(EliotError, match="3 poses for 4 scans"):
+        kitti.KittiSequence(root, "07")

@@ -148,3 +148,41 @@ def test_bag_clouds_without_intensity_warn_once(tmp_path):
     with pytest.warns(UserWarning, match=r"PointCloud2 on /points in .*: no intensity field \(fields: x, y, z\)"):
         pts = pointcloud2_to_xyzi(msg, path=path, source=f"PointCloud2 on /points in {path}")
     assert (pts[:, 3] == 0).all()
+
+
+def _cloud(fields, point_step, n=2):
+    return SimpleNamespace(fields=fields, is_bigendian=False, point_step=point_step, row_step=point_step * n,
+                           width=n, height=1, data=np.zeros(max(point_step, 16) * n, np.uint8))
+
+
+_XYZI = [_field("x", 0, 7), _field("y", 4, 7), _field("z", 8, 7), _field("intensity", 12, 7)]
+
+
+@pytest.mark.parametrize(
+    ("fields", "step", "reason"),
+    [
+        (_XYZI, 8, "'z' .*outside point_step 8"),
+        (_XYZI, 0, "outside point_step 0"),
+        ([*_XYZI[:3], _field("intensity", 20, 7)], 16, "'intensity' .*outside point_step 16"),
+        ([_field("x", 0, 7, count=3), _field("y", 12, 7), _field("z", 16, 7)], 20, "field 'x' has 3 values per point"),
+        ([_field("x", 0, 7), _field("y", 0, 7), _field("z", 8, 7)], 16, "'x' and 'y' overlap"),
+    ],
+)
+def test_pointcloud2_whose_layout_cannot_be_right_is_an_error(fields, step, reason):
+    with pytest.raises(EliotError, match=reason):
+        pointcloud2_to_xyzi(_cloud(fields, step))
+
+
+def test_bag_intensity_scale_from_the_field_type_or_the_first_message(tmp_path):
+    scans = [np.array([[1, 2, 3, 200.0], [4, 5, 6, 0]], np.float32)] * 2
+    write_pointcloud2_bag(tmp_path / "b", scans)
+    with RosbagDataset(tmp_path / "b") as bag:
+        assert bag.intensity_scale == 255.0  # float32 field, values up to 200
+        np.testing.assert_array_equal(bag[0][:, 3], [200, 0])  # as stored
+    with RosbagDataset(tmp_path / "b", intensity_scale=1000.0) as bag:
+        assert bag.intensity_scale == 1000.0
+    msg = _cloud([*_XYZI[:3], _field("intensity", 12, 4)], 16)  # uint16
+    from eliot_lo.io.rosbag import _structured
+    from eliot_lo.io.scans import stored_intensity_scale
+
+    assert stored_intensity_scale(_structured(msg, None)) == 65535.0

@@ -47,9 +47,14 @@ def test_pcd_binary_with_padding_mixed_types_and_alias(tmp_path, rng):
         f"WIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
     )
     (tmp_path / "p.pcd").write_bytes(header.encode() + arr.tobytes())
-    pts = read_pcd(tmp_path / "p.pcd", intensity_scale=1 / 255)
+    from eliot_lo.io.dataset import unit_intensity
+
+    pts = read_pcd(tmp_path / "p.pcd")
     np.testing.assert_allclose(pts[:, 0], arr["x"])
-    np.testing.assert_allclose(pts[:, 3], arr["i"] / 255, rtol=1e-6)
+    np.testing.assert_allclose(pts[:, 3], arr["i"], rtol=1e-6)  # as stored
+    assert ScanFolder(tmp_path).intensity_scale == 255.0  # a float field: from its values
+    assert ScanFolder(tmp_path, intensity_scale=100.0).intensity_scale == 100.0  # the user's
+    np.testing.assert_allclose(unit_intensity(pts, 255.0)[:, 3], arr["i"] / 255, rtol=1e-6)
 
 
 def test_pcd_without_intensity_and_ply_big_endian_with_faces(tmp_path):
@@ -162,3 +167,117 @@ def test_scan_folder_without_intensity_warns_once_naming_fields(tmp_path):
     texts = [str(w.message) for w in caught]
     assert len(texts) == 1, texts
     assert f"PLY scans in {tmp_path}: no intensity field (fields: x, y, z, curvature)" in texts[0]
+
+
+# ------------------------------------------------------------------ intensity scale
+
+
+def _pcd(path, types: str, sizes: str, rows: np.ndarray) -> None:
+    n = len(rows)
+    header = (f"FIELDS x y z intensity\nSIZE {sizes}\nTYPE {types}\nCOUNT 1 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
+              f"POINTS {n}\nDATA binary\n")
+    path.write_bytes(header.encode() + rows.tobytes())
+
+
+@pytest.mark.parametrize(
+    ("code", "size", "scale"), [("u1", 1, 255.0), ("u2", 2, 65535.0), ("i2", 2, 32767.0), ("u4", 4, 4294967295.0)]
+)
+def test_integer_intensity_fields_are_full_scale_at_their_type_maximum(tmp_path, code, size, scale):
+    dt = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<" + code)])
+    rows = np.zeros(3, dt)
+    rows["intensity"] = [0, 1, 2]
+    _pcd(tmp_path / "a.pcd", f"F F F {code[0].upper()}", f"4 4 4 {size}", rows)
+    folder = ScanFolder(tmp_path, intensity_scale=7.0)  # a given scale is for float fields only
+    assert folder.intensity_scale == scale
+    np.testing.assert_array_equal(folder[0][:, 3], [0, 1, 2])  # as stored
+
+
+@pytest.mark.parametrize(("top", "scale"), [(0.9, 1.0), (1.0, 1.0), (200.0, 255.0), (4000.0, 65535.0), (1e6, None)])
+def test_float_intensity_scale_is_decided_from_the_first_readable_scan(tmp_path, top, scale):
+    (tmp_path / "0.pcd").write_text("garbage")  # unreadable: the next scan decides
+    write_pcd(tmp_path / "1.pcd", np.array([[1, 2, 3, top], [1, 2, 3, 0]], np.float32))
+    assert ScanFolder(tmp_path).intensity_scale == scale
+
+
+def test_bin_folders_are_full_scale_at_one_and_no_intensity_field_is_unknown(tmp_path):
+    write_velodyne_bin(tmp_path / "b" / "0.bin", np.ones((3, 4), np.float32) * 50)
+    assert ScanFolder(tmp_path / "b").intensity_scale == 1.0
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "a.pcd").write_text("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2 3\n")
+    assert ScanFolder(tmp_path / "c").intensity_scale is None
+
+
+def test_unit_intensity_maps_by_the_scale_with_the_rule_for_bad_values():
+    from eliot_lo.io.dataset import unit_intensity
+
+    pts = np.array([[1, 2, 3, 127.5], [1, 2, 3, np.nan], [1, 2, 3, -4], [1, 2, 3, 300], [np.nan, 2, 3, 300]], np.float32)
+    out = unit_intensity(pts, 255.0)
+    np.testing.assert_allclose(out[:4, 3], [0.5, 0.0, 0.0, 1.0])
+    assert out[4, 3] == 300  # a row with a NaN coordinate is left to the code that drops it
+    np.testing.assert_array_equal(out[:, :3], pts[:, :3])
+    assert pts[0, 3] == 127.5 and out is not pts  # a copy
+    for bad in (None, 0.0, -1.0, float("nan")):
+        with pytest.raises(EliotError, match="intensity scale"):
+            unit_intensity(pts, bad)
+
+
+# ------------------------------------------------------------------ malformed files
+
+
+_GOOD_PCD = "FIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        (_GOOD_PCD.replace("COUNT 1 1 1 1", "COUNT 1 1 1 0") + "1 2 3\n4 5 6\n", "COUNT 1 1 1 0"),
+        (_GOOD_PCD.replace("COUNT 1 1 1 1", "COUNT 3 1 1 1") + "1 1 1 2 3 4\n1 1 1 5 6 7\n", "'x' has 3 values per point"),
+        (_GOOD_PCD.replace("POINTS 2", "POINTS -1"), "negative size"),
+        ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x\nproperty float y\n"
+         "property float z\nend_header\n1 2 3 4\n", "duplicate property 'x'"),
+        ("ply\nformat ascii 1.0\nelement vertex -1\nproperty float x\nproperty float y\nproperty float z\n"
+         "end_header\n", "negative count -1"),
+    ],
+)
+def test_malformed_scans_are_one_error_naming_the_file(tmp_path, text, reason):
+    path = tmp_path / ("a.ply" if text.startswith("ply") else "a.pcd")
+    path.write_text(text)
+    with pytest.raises(EliotError, match=reason) as info:
+        read_scan(path)
+    assert info.value.path == path
+
+
+def test_a_malformed_scan_in_a_run_is_skipped_with_its_reason(tmp_path, capsys):
+    from eliot_lo.cli import main
+
+    from _helpers_street import street_drive
+
+    _, scans = street_drive(5)
+    for k, s in enumerate(scans):
+        write_pcd(tmp_path / "scans" / f"{k}.pcd", s[::8])
+    (tmp_path / "scans" / "2.pcd").write_text(_GOOD_PCD.replace("COUNT 1 1 1 1", "COUNT 1 1 1 0") + "1 2 3\n")
+    rc = main(["odometry", str(tmp_path / "scans"), "-m", "icp_pt2pt", "-o", str(tmp_path / "res"), "--no-progress", "--no-plots"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "frame 2 skipped" in err and "COUNT 1 1 1 0" in err and "Traceback" not in err
+    assert "skipped" in (tmp_path / "res" / "frames.csv").read_text().splitlines()[3]
+
+
+def test_dangling_links_and_loops_keep_their_frame_index_and_are_reported(tmp_path):
+    write_velodyne_bin(tmp_path / "000000.bin", np.ones((3, 4), np.float32))
+    (tmp_path / "000001.bin").symlink_to(tmp_path / "gone.bin")
+    (tmp_path / "000002.bin").symlink_to(tmp_path / "000002.bin")
+    write_velodyne_bin(tmp_path / "000003.bin", np.ones((3, 4), np.float32))
+    folder = ScanFolder(tmp_path)
+    assert len(folder) == 4
+    for k in (1, 2):
+        with pytest.raises(EliotError, match="dangling symlink or a symlink loop"):
+            folder[k]
+
+
+def test_a_file_name_that_is_no_finite_timestamp_fails_when_the_folder_opens(tmp_path):
+    for name in ("1.5", "1e400"):
+        write_velodyne_bin(tmp_path / f"{name}.bin", np.ones((3, 4), np.float32))
+    with pytest.raises(EliotError, match="not a finite timestamp") as info:
+        ScanFolder(tmp_path)
+    assert info.value.path == tmp_path / "1e400.bin"

@@ -18,6 +18,9 @@ attention`` and training's pair datasets read, and nothing else:
 ``ds.scan_path(i)``   the file that holds scan ``i`` alone, or ``None`` (a bag's messages):
                       named in messages and the key of training's scan cache
 ``ds.close()``        release what it holds open (bags); nothing for files
+``ds.intensity_scale`` the stored intensity that means full reflectance (KITTI 1.0, an
+                      integer field its type's maximum), or ``None``: unknown; scans keep
+                      their intensities as stored, :func:`unit_intensity` maps them to [0, 1]
 ===================== =====================================================================
 
 :class:`ScanDataset` is the base of every reader here (:class:`~eliot_lo.io.kitti.KittiSequence`,
@@ -55,6 +58,8 @@ __all__ = [
     "location",
     "open_dataset",
     "open_sequences",
+    "scale_of_values",
+    "unit_intensity",
 ]
 
 #: the members of the contract besides ``len`` and indexing
@@ -66,6 +71,7 @@ class Dataset(Protocol):
 
     path: Path | None
     sequence_id: str
+    intensity_scale: float | None
 
     def __len__(self) -> int: ...
 
@@ -96,6 +102,7 @@ class ScanDataset:
 
     path: Path | None = None
     sequence_id: str = ""
+    intensity_scale: float | None = None  # unknown unless the reader knows it
     gt_poses: np.ndarray | None = None
     calib: Any = None  # a KittiCalib (Tr = T_cam0_velo) where the data has calib.txt
     frame_period: float = KITTI_FRAME_PERIOD
@@ -137,7 +144,8 @@ class ScanDataset:
 class InMemoryDataset(ScanDataset):
     """Scans already in memory (a list of ``(N, 4)`` arrays, or any sequence of them) as a
     dataset, with optional ``timestamps``, ``gt_poses`` (``T_world_lidar``) and
-    ``T_cam0_lidar``. The scans are indexed as given (not copied)."""
+    ``T_cam0_lidar``. The scans are indexed as given (not copied). ``intensity_scale``: the
+    stored value of full reflectance, else decided from the first scan (:func:`scale_of_values`)."""
 
     def __init__(
         self,
@@ -147,8 +155,10 @@ class InMemoryDataset(ScanDataset):
         gt_poses: np.ndarray | None = None,
         T_cam0_lidar: np.ndarray | None = None,
         sequence_id: str = "",
+        intensity_scale: float | None = None,
     ):
         self.scans = scans
+        self._given_scale = intensity_scale
         n = len(scans)
         self.sequence_id = str(sequence_id)
         self._timestamps = None if timestamps is None else self._checked(timestamps, (n,), "timestamps")
@@ -178,6 +188,37 @@ class InMemoryDataset(ScanDataset):
     @property
     def T_cam0_lidar(self) -> np.ndarray | None:
         return self._Tr
+
+    @property
+    def intensity_scale(self) -> float | None:
+        if self._given_scale is not None or len(self) == 0:
+            return self._given_scale
+        return scale_of_values(np.asarray(self.scans[0])[:, 3])
+
+
+def scale_of_values(intensity: np.ndarray) -> float | None:
+    """The full-reflectance value of float intensities, decided from one scan's values: a
+    largest finite value <= 1 is 1.0, <= 255 is 255, <= 65535 is 65535, else ``None``."""
+    values = np.asarray(intensity, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    top = float(values.max()) if values.size else 0.0
+    return next((float(s) for s in (1.0, 255.0, 65535.0) if top <= s), None)
+
+
+def unit_intensity(points: np.ndarray, scale: float) -> np.ndarray:
+    """A copy of ``points`` ``(N, 4)`` with the intensity mapped to [0, 1] by ``scale`` (the
+    stored value of full reflectance, a dataset's :attr:`intensity_scale`): a NaN or negative
+    intensity becomes 0, one above ``scale`` 1. Rows with a NaN x, y or z are left as they
+    are (the code that drops such points drops them)."""
+    if scale is None or not np.isfinite(scale) or scale <= 0:
+        raise EliotError(f"intensity scale must be a positive number, got {scale}")
+    out = np.array(points, dtype=np.float32, copy=True)
+    if out.ndim != 2 or out.shape[1] != 4:
+        raise EliotError(f"points must have shape (N, 4), got {out.shape}")
+    rows = ~np.isnan(out[:, :3]).any(axis=1)
+    i = out[rows, 3] / np.float32(scale)
+    out[rows, 3] = np.clip(np.nan_to_num(i, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    return out
 
 
 def _has(obj: Any, name: str) -> bool:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eliot_lo.core.geometry import is_se3
 from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text
@@ -144,6 +145,8 @@ class KittiCalib:
 
 
 _TR_KEYS = ("Tr", "Tr_velo_to_cam", "Tr_velo_cam")
+#: how far a calibration's rotation may be from orthonormal (KITTI's files: ~1e-7)
+RIGID_TOLERANCE = 1e-4
 
 
 def read_calib(path: str | Path) -> KittiCalib:
@@ -155,7 +158,8 @@ def parse_calib(text: str, *, path: str | Path | None = None) -> KittiCalib:
     """Parse the text of a KITTI ``calib.txt`` (``KEY: v1 v2 ...`` lines).
 
     ``Tr`` may also be spelled ``Tr_velo_to_cam`` (the object-detection calib files). ``Tr``
-    is required; a missing ``P0..P3`` defaults to ``[I | 0]``. Malformed lines raise
+    is required and must be a rigid transform (within :data:`RIGID_TOLERANCE`: the files'
+    rounding); a missing ``P0..P3`` defaults to ``[I | 0]``. Malformed lines raise
     :class:`EliotError` with the line (and ``path``, the file it came from, when given).
     """
     entries = parse_key_values(text, path=path)
@@ -172,7 +176,14 @@ def parse_calib(text: str, *, path: str | Path | None = None) -> KittiCalib:
     tr_key = next((k for k in _TR_KEYS if k in values), None)
     if tr_key is None:
         raise EliotError("no 'Tr' (velodyne to camera 0) entry", path=path)
+    tr_line = entries[tr_key][1]
     Tr = matrix(tr_key, ((3, 4), (4, 4)))
+    if not is_se3(to_4x4(Tr), atol=RIGID_TOLERANCE):
+        raise EliotError(
+            f"{tr_key} is not a rigid transform (rotation not orthonormal with determinant 1, "
+            "or a last row other than 0 0 0 1)",
+            path=path, line=tr_line,
+        )
     Ps = {
         name: matrix(name, ((3, 4),)) if name in values else _default_projection()
         for name in ("P0", "P1", "P2", "P3")
@@ -321,10 +332,16 @@ class KittiSequence(ScanDataset):
       ground-truth poses cannot be converted and :attr:`gt_poses` raises);
       ``seq.T_cam0_lidar`` is its ``Tr``, the map to the devkit's camera frame.
     * ``seq.scan_path(i)``: the ``.bin`` file of scan ``i``.
+    * ``seq.intensity_scale``: 1.0 (KITTI's reflectance is in [0, 1]).
+
+    ``times.txt`` and the poses file are read and checked against the scans when the
+    sequence is opened, so a file one line short fails before any work.
 
     A :class:`~eliot_lo.io.dataset.ScanDataset` (the dataset contract of
     :mod:`eliot_lo.io.dataset`).
     """
+
+    intensity_scale = 1.0
 
     def __init__(
         self,
@@ -346,6 +363,7 @@ class KittiSequence(ScanDataset):
             raise EliotError("no 'velodyne' folder in the sequence", path=self.path)
         self._scans = sorted(velo.glob("*.bin"))
         self.calib = read_calib(self.path / "calib.txt") if (self.path / "calib.txt").is_file() else None
+        self.timestamps, self.gt_poses_camera  # checked now, before any scan is registered
 
     def __repr__(self) -> str:
         return f"KittiSequence(root={str(self.root)!r}, sequence_id={self.sequence_id!r}, len={len(self)})"

@@ -9,8 +9,13 @@ Decoding (:func:`pointcloud2_to_xyzi`) follows ``sensor_msgs/PointCloud2``: a nu
 structured dtype is built from the message's ``fields`` (name, offset, datatype, count),
 ``point_step`` (the item size, so padding is skipped) and ``is_bigendian``; rows are cut by
 ``row_step`` (organised clouds may pad rows). Fields ``x y z`` are required; the intensity is
-the first of ``intensity``, ``i``, ``reflectance``, ``remission`` present, else 0. Points
-with a non-finite coordinate (organised clouds' "no return") are dropped.
+the first of ``intensity``, ``i``, ``reflectance``, ``remission`` present, else 0, as stored
+(:attr:`RosbagDataset.intensity_scale`: an integer field's type maximum, for a float field
+the ``intensity_scale`` given, else decided from the first decodable message). Points
+with a non-finite coordinate (organised clouds' "no return") are dropped. A cloud whose
+layout cannot be right (``point_step`` 0 or smaller than its fields, a field past
+``point_step``, two fields over the same bytes, ``x`` with several values) is an
+:class:`EliotError` naming the bag and the message, so a run skips it with the reason.
 
 A file or folder that is not a readable bag (random bytes, a truncated file, a broken
 ``metadata.yaml``) raises :class:`EliotError` with one line naming it and what is wrong,
@@ -28,6 +33,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterator, Sequence
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -35,7 +41,7 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import ScanDataset
-from eliot_lo.io.scans import structured_to_xyzi
+from eliot_lo.io.scans import check_point_fields, stored_intensity_scale, structured_to_xyzi
 
 __all__ = ["POINTCLOUD2", "RosbagDataset", "pointcloud2_to_xyzi", "write_pointcloud2_bag"]
 
@@ -45,12 +51,17 @@ ROS1_MAGIC = b"#ROSBAG V2.0\n"
 _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-def pointcloud2_to_xyzi(
-    msg: Any, *, path: str | Path | None = None, intensity_scale: float = 1.0, source: str | None = None
-) -> np.ndarray:
+def pointcloud2_to_xyzi(msg: Any, *, path: str | Path | None = None, source: str | None = None) -> np.ndarray:
     """Decode a (deserialised) ``sensor_msgs/PointCloud2`` -> ``(N, 4)`` float32 x, y, z, intensity.
 
     ``source`` names the clouds in the warning about a missing intensity field."""
+    arr = _structured(msg, path)
+    out = structured_to_xyzi(arr, path, source=source or f"PointCloud2 in {path or 'a message'}")
+    return out[np.isfinite(out[:, :3]).all(axis=1)]  # organised clouds mark missing returns NaN
+
+
+def _layout(msg: Any, path: str | Path | None) -> np.dtype:
+    """The numpy dtype of one point of ``msg``, its fields checked against ``point_step``."""
     order = ">" if msg.is_bigendian else "<"
     names, formats, offsets = [], [], []
     for f in msg.fields:
@@ -63,14 +74,25 @@ def pointcloud2_to_xyzi(
         names.append(f.name)
         formats.append(order + code if count == 1 else (order + code, (count,)))
         offsets.append(int(f.offset))
-    missing = [c for c in "xyz" if c not in names]
-    if missing:
-        raise EliotError(
-            f"PointCloud2 has no field(s) {', '.join(missing)} (has: {', '.join(names) or 'none'})", path=path
-        )
     point_step = int(msg.point_step)
-    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step})
+    spans = sorted((off, off + np.dtype(fmt).itemsize, name) for name, fmt, off in zip(names, formats, offsets))
+    for (start, stop, name), nxt in zip(spans, [*spans[1:], None]):
+        if start < 0 or stop > point_step:
+            raise EliotError(f"PointCloud2 field {name!r} (bytes {start}-{stop}) lies outside point_step {point_step}", path=path)
+        if nxt is not None and nxt[0] < stop:
+            raise EliotError(f"PointCloud2 fields {name!r} and {nxt[2]!r} overlap (offsets {start}, {nxt[0]})", path=path)
+    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": max(point_step, 1)})
+    check_point_fields(dt, path, "PointCloud2 ")
+    return dt
+
+
+def _structured(msg: Any, path: str | Path | None) -> np.ndarray:
+    """The points of ``msg`` as a structured array (see :func:`_layout`)."""
+    dt = _layout(msg, path)
+    point_step = dt.itemsize
     width, height = int(msg.width), int(msg.height)
+    if min(width, height) < 0:
+        raise EliotError(f"PointCloud2 has a negative size ({height} x {width})", path=path)
     row_step = int(msg.row_step) or width * point_step
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     if row_step < width * point_step or data.size < height * row_step - (row_step - width * point_step):
@@ -87,8 +109,7 @@ def pointcloud2_to_xyzi(
             for r in range(height)
         ]
         arr = np.concatenate(rows) if rows else np.zeros(0, dtype=dt)
-    out = structured_to_xyzi(arr, path, intensity_scale, source=source or f"PointCloud2 in {path or 'a message'}")
-    return out[np.isfinite(out[:, :3]).all(axis=1)]  # organised clouds mark missing returns NaN
+    return arr
 
 
 def _bag_paths(path: Path) -> Path:
@@ -162,14 +183,14 @@ class RosbagDataset(ScanDataset):
     the message's receive time. Use as a context manager or call :meth:`close`.
     """
 
-    def __init__(self, path: str | Path, topic: str | None = None, *, intensity_scale: float = 1.0):
+    def __init__(self, path: str | Path, topic: str | None = None, *, intensity_scale: float | None = None):
         try:
             from rosbags.highlevel import AnyReader
             from rosbags.typesys import Stores, get_typestore
         except ImportError as exc:  # pragma: no cover - the bags extra
             raise EliotError("reading bags needs rosbags (pip install 'eliot-lo[bags]')") from exc
         self.path = Path(path)
-        self.intensity_scale = float(intensity_scale)
+        self._given_scale = None if intensity_scale is None else float(intensity_scale)
         self.sequence_id = self.path.stem
         bag = _bag_paths(self.path)
         try:
@@ -202,15 +223,30 @@ class RosbagDataset(ScanDataset):
     def __len__(self) -> int:
         return len(self._bag_times)
 
-    def _decode(self, conn: Any, raw: bytes, index: int) -> np.ndarray:
+    def _message(self, conn: Any, raw: bytes, index: int) -> Any:
         try:
             msg = self._reader.deserialize(raw, conn.msgtype)
         except Exception as exc:
             raise EliotError(f"message {index} on {self.topic} cannot be decoded: {_reason(exc)}", path=self.path) from None
         self._stamps[index] = _stamp_seconds(msg)
-        return pointcloud2_to_xyzi(
-            msg, path=self.path, intensity_scale=self.intensity_scale, source=f"PointCloud2 on {self.topic} in {self.path}"
-        )
+        return msg
+
+    def _decode(self, conn: Any, raw: bytes, index: int) -> np.ndarray:
+        msg = self._message(conn, raw, index)
+        try:
+            return pointcloud2_to_xyzi(msg, path=self.path, source=f"PointCloud2 on {self.topic} in {self.path}")
+        except EliotError as exc:
+            raise EliotError(f"message {index} on {self.topic}: {exc.reason}", path=self.path) from None
+
+    @cached_property
+    def intensity_scale(self) -> float | None:
+        """The stored value of full reflectance, from the first decodable message (module docs)."""
+        for i, (conn, _, raw) in enumerate(self._reader.messages(connections=self._connections)):
+            try:
+                return stored_intensity_scale(_structured(self._message(conn, raw, i), self.path), self._given_scale)
+            except EliotError:
+                continue
+        return self._given_scale
 
     def __getitem__(self, index: int) -> np.ndarray:
         n = len(self)

@@ -24,12 +24,22 @@ number and the numbers are not just the frame indices (stems above ``1e17`` are 
 nanoseconds, above ``1e14`` as microseconds, above ``1e11`` as milliseconds, else seconds),
 else ``index / rate_hz``. ``"names"``, ``"index"`` and ``"file"`` force one rule.
 
-Intensities are returned as stored; ``intensity_scale`` multiplies them (e.g. ``1/255`` for
-8-bit sensors, to match KITTI's reflectance in ``[0, 1]``).
+Intensities are returned as stored. A folder's ``intensity_scale`` is the stored value that
+means full reflectance (:func:`stored_intensity_scale`): ``.bin`` 1.0, an integer field its
+type's maximum (uint8 255, uint16 65535, ...), a float field the ``intensity_scale`` given,
+else decided from the first readable scan (:func:`eliot_lo.io.dataset.scale_of_values`), no
+intensity field ``None``; :func:`eliot_lo.io.dataset.unit_intensity` maps to ``[0, 1]``.
+
+Malformed files (a ``COUNT`` of 0, ``x`` with several values per point, a negative point
+count, a duplicate property, data shorter than the header says) raise :class:`EliotError`
+naming the file, so a run skips that scan with the reason. A scan file that is a dangling
+symlink or a symlink loop stays in the folder's list (frame indices do not shift) and is
+reported when read.
 """
 
 from __future__ import annotations
 
+import os
 import re
 import warnings
 from collections.abc import Iterator
@@ -41,7 +51,7 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
-from eliot_lo.io.dataset import ScanDataset
+from eliot_lo.io.dataset import ScanDataset, scale_of_values
 from eliot_lo.io.kitti import read_times, read_velodyne_bin
 
 __all__ = [
@@ -75,24 +85,43 @@ def intensity_field(names) -> str | None:
     return next((lower[k] for k in INTENSITY_NAMES if k in lower), None)
 
 
-def structured_to_xyzi(
-    arr: np.ndarray, path: str | Path | None, intensity_scale: float = 1.0, *, source: str | None = None
-) -> np.ndarray:
-    """Structured points (fields x, y, z and optionally an intensity, :func:`intensity_field`)
-    -> ``(N, 4)`` float32; intensity is scaled by ``intensity_scale``. Without an intensity
-    field it is 0 and a ``UserWarning`` says so, naming ``source`` (default: ``path``'s
-    folder: the text, and so Python's once-per-message filter, is the same for every file of
-    a folder)."""
-    names = arr.dtype.names or ()
+def check_point_fields(dtype: np.dtype, path: str | Path | None, prefix: str = "") -> None:
+    """``x``, ``y``, ``z`` (and the intensity field) must be there, one number each per point;
+    ``prefix`` starts the message (``"PointCloud2 "``)."""
+    names = dtype.names or ()
     missing = [c for c in "xyz" if c not in names]
     if missing:
-        raise EliotError(f"no field(s) {', '.join(missing)} (has: {', '.join(names) or 'none'})", path=path)
+        lacks = f"{prefix}has no" if prefix else "no"
+        raise EliotError(f"{lacks} field(s) {', '.join(missing)} (has: {', '.join(names) or 'none'})", path=path)
+    for c in ("x", "y", "z", intensity_field(names)):
+        if c is not None and dtype[c].shape != ():
+            raise EliotError(f"{prefix}field {c!r} has {dtype[c].shape[0]} values per point, expected 1", path=path)
+
+
+def stored_intensity_scale(arr: np.ndarray, given: float | None = None) -> float | None:
+    """The stored value of full reflectance of structured points (see the module docs)."""
+    name = intensity_field(arr.dtype.names or ())
+    if name is None:
+        return None
+    kind = arr.dtype[name]
+    if kind.kind in "iu":
+        return float(np.iinfo(kind).max)
+    return float(given) if given is not None else scale_of_values(np.asarray(arr[name], dtype=np.float64))
+
+
+def structured_to_xyzi(arr: np.ndarray, path: str | Path | None, *, source: str | None = None) -> np.ndarray:
+    """Structured points (fields x, y, z and optionally an intensity, :func:`intensity_field`)
+    -> ``(N, 4)`` float32, intensity as stored. Without an intensity field it is 0 and a
+    ``UserWarning`` says so, naming ``source`` (default: ``path``'s folder: the text, and so
+    Python's once-per-message filter, is the same for every file of a folder)."""
+    check_point_fields(arr.dtype, path)
+    names = arr.dtype.names or ()
     out = np.zeros((len(arr), 4), dtype=np.float32)
     for j, c in enumerate("xyz"):
         out[:, j] = arr[c]
     name = intensity_field(names)
     if name is not None:
-        out[:, 3] = np.asarray(arr[name], dtype=np.float64) * intensity_scale
+        out[:, 3] = arr[name]
     else:
         where = source or (f"{Path(path).suffix.lstrip('.').upper()} scans in {Path(path).parent}" if path else "scan")
         warnings.warn(
@@ -120,9 +149,13 @@ def _header_lines(raw: bytes, path: Path, missing: str) -> Iterator[tuple[int, s
         pos = end + 1
 
 
-def read_pcd(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
+def read_pcd(path: str | Path) -> np.ndarray:
     """Read a PCD file -> ``(N, 4)`` float32 (x, y, z, intensity); see the module docs."""
-    path = Path(path)
+    return structured_to_xyzi(_pcd_array(Path(path)), path)
+
+
+def _pcd_array(path: Path) -> np.ndarray:
+    """The points of a PCD file as a structured array (one field per PCD field)."""
     if not path.is_file():
         raise EliotError("scan not found", path=path)
     raw = path.read_bytes()
@@ -148,6 +181,10 @@ def read_pcd(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
         raise EliotError(f"bad PCD header ({exc!r})", path=path) from None
     if not (len(sizes) == len(types) == len(counts) == n_fields):
         raise EliotError("PCD header: FIELDS, SIZE, TYPE and COUNT differ in length", path=path)
+    if min(counts, default=1) < 1:
+        raise EliotError(f"PCD header: COUNT {' '.join(map(str, counts))} (every field needs at least 1)", path=path)
+    if min(width, height, n_points) < 0:
+        raise EliotError(f"PCD header: negative size (WIDTH {width}, HEIGHT {height}, POINTS {n_points})", path=path)
     formats = []
     for name, t, s, c in zip(fields, types, sizes, counts):
         code = _PCD_TYPES.get((t, s))
@@ -170,9 +207,9 @@ def read_pcd(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
                 path=path,
             )
         cols = np.cumsum([0] + counts)
-        arr = np.zeros(n_points, dtype=[(n, "f8") for n in names])
+        arr = np.zeros(n_points, dtype=[(n, "f8", (c,)) if c > 1 else (n, "f8") for n, c in zip(names, counts)])
         for k, n in enumerate(names):
-            arr[n] = table[:, cols[k]]
+            arr[n] = table[:, cols[k]] if counts[k] == 1 else table[:, cols[k] : cols[k + 1]]
     elif data == "binary":
         dt = np.dtype({"names": names, "formats": ["<" + f if isinstance(f, str) else ("<" + f[0], f[1]) for f in formats]})
         need = n_points * dt.itemsize
@@ -187,7 +224,8 @@ def read_pcd(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
         )
     else:
         raise EliotError(f"unknown PCD DATA type {data!r}", path=path)
-    return structured_to_xyzi(arr, path, intensity_scale)
+    check_point_fields(arr.dtype, path)
+    return arr
 
 
 def write_pcd(path: str | Path, points: np.ndarray, *, binary: bool = True) -> Path:
@@ -214,9 +252,13 @@ def _points_body(pts: np.ndarray, binary: bool) -> bytes:
 # --------------------------------------------------------------------------- PLY
 
 
-def read_ply(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
+def read_ply(path: str | Path) -> np.ndarray:
     """Read a PLY point cloud -> ``(N, 4)`` float32 (x, y, z, intensity); see the module docs."""
-    path = Path(path)
+    return structured_to_xyzi(_ply_array(Path(path)), path)
+
+
+def _ply_array(path: Path) -> np.ndarray:
+    """The vertices of a PLY file as a structured array (one field per property)."""
     if not path.is_file():
         raise EliotError("scan not found", path=path)
     raw = path.read_bytes()
@@ -234,6 +276,8 @@ def read_ply(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
             if tok[0] == "format":
                 fmt = tok[1]
             elif tok[0] == "element":
+                if int(tok[2]) < 0:
+                    raise ValueError(f"negative count {tok[2]}")
                 elements.append((tok[1], int(tok[2]), [], False))
             elif tok[0] == "property":
                 if not elements:
@@ -244,6 +288,8 @@ def read_ply(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
                 else:
                     if tok[1] not in _PLY_TYPES:
                         raise ValueError(f"unknown type {tok[1]!r}")
+                    if any(name == tok[2] for name, _ in elements[-1][2]):
+                        raise ValueError(f"duplicate property {tok[2]!r}")
                     elements[-1][2].append((tok[2], _PLY_TYPES[tok[1]]))
         except (ValueError, IndexError) as exc:
             raise EliotError(f"bad PLY header line ({exc})", path=path, line=lineno) from None
@@ -279,7 +325,8 @@ def read_ply(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
         if len(raw) - offset < n * dt.itemsize:
             raise EliotError("PLY vertex data truncated", path=path)
         arr = np.frombuffer(raw, dtype=dt, count=n, offset=offset)
-    return structured_to_xyzi(arr, path, intensity_scale)
+    check_point_fields(arr.dtype, path)
+    return arr
 
 
 def write_ply(path: str | Path, points: np.ndarray, *, binary: bool = True) -> Path:
@@ -298,21 +345,36 @@ def write_ply(path: str | Path, points: np.ndarray, *, binary: bool = True) -> P
 # --------------------------------------------------------------------------- any scan / folders
 
 
-def read_scan(path: str | Path, *, intensity_scale: float = 1.0) -> np.ndarray:
+def read_scan(path: str | Path) -> np.ndarray:
     """Read a ``.bin`` / ``.pcd`` / ``.ply`` scan by its suffix -> ``(N, 4)`` float32."""
     path = Path(path)
     suffix = path.suffix.lower()
+    _check_link(path)
     if suffix == ".bin":
-        pts = read_velodyne_bin(path)
-        if intensity_scale != 1.0:
-            pts = pts.copy()
-            pts[:, 3] *= intensity_scale
-        return pts
-    if suffix == ".pcd":
-        return read_pcd(path, intensity_scale=intensity_scale)
-    if suffix == ".ply":
-        return read_ply(path, intensity_scale=intensity_scale)
+        return read_velodyne_bin(path)
+    if suffix in _STRUCTURED:
+        return structured_to_xyzi(_STRUCTURED[suffix](path), path)
     raise EliotError(f"unknown scan format {suffix!r} (expected one of {', '.join(SCAN_SUFFIXES)})", path=path)
+
+
+_STRUCTURED = {".pcd": _pcd_array, ".ply": _ply_array}
+
+
+def _check_link(path: Path) -> None:
+    if path.is_symlink() and not path.exists():
+        raise EliotError(f"scan is a dangling symlink or a symlink loop (-> {os.readlink(path)})", path=path)
+
+
+def scan_intensity_scale(path: str | Path, given: float | None = None) -> float | None:
+    """The stored value of full reflectance of the scan file ``path`` (see the module docs)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    _check_link(path)
+    if suffix == ".bin":
+        return 1.0
+    if suffix not in _STRUCTURED:
+        raise EliotError(f"unknown scan format {suffix!r}", path=path)
+    return stored_intensity_scale(_STRUCTURED[suffix](path), given)
 
 
 _NUM = re.compile(r"^[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?$")
@@ -330,8 +392,9 @@ class ScanFolder(ScanDataset):
     """Every ``.bin`` / ``.pcd`` / ``.ply`` file of a folder as an odometry dataset (a
     :class:`~eliot_lo.io.dataset.ScanDataset`).
 
-    ``ScanFolder(path, timestamps="auto", rate_hz=10.0, intensity_scale=1.0)``; one format per
-    folder is expected but mixing is allowed. No ground truth or calibration
+    ``ScanFolder(path, timestamps="auto", rate_hz=10.0, intensity_scale=None)``; one format per
+    folder is expected but mixing is allowed. ``intensity_scale``: the stored value of full
+    reflectance of float intensity fields, when known (see the module docs). No ground truth or calibration
     (``gt_poses`` and ``T_cam0_lidar`` are ``None``); ``scan_path(i)`` is scan ``i``'s file.
     """
 
@@ -341,13 +404,13 @@ class ScanFolder(ScanDataset):
         *,
         timestamps: Literal["auto", "file", "names", "index"] = "auto",
         rate_hz: float = 10.0,
-        intensity_scale: float = 1.0,
+        intensity_scale: float | None = None,
     ):
         self.path = Path(path)
         if not self.path.is_dir():
             raise EliotError("scan folder not found", path=self.path)
         self.files = sorted(
-            (p for p in self.path.iterdir() if p.suffix.lower() in SCAN_SUFFIXES and p.is_file()),
+            (p for p in self.path.iterdir() if p.suffix.lower() in SCAN_SUFFIXES and (p.is_file() or p.is_symlink())),
             key=_natural_key,
         )
         if not self.files:
@@ -356,8 +419,21 @@ class ScanFolder(ScanDataset):
             raise EliotError(f"rate_hz must be positive, got {rate_hz}")
         self.timestamp_rule = timestamps
         self.rate_hz = float(rate_hz)
-        self.intensity_scale = float(intensity_scale)
+        if intensity_scale is not None and not (np.isfinite(intensity_scale) and intensity_scale > 0):
+            raise EliotError(f"intensity_scale must be a positive number, got {intensity_scale}")
+        self._given_scale = None if intensity_scale is None else float(intensity_scale)
         self.sequence_id = self.path.name
+        self.timestamps  # checked now, before any scan is registered
+
+    @cached_property
+    def intensity_scale(self) -> float | None:
+        """The stored value of full reflectance, from the first readable scan (module docs)."""
+        for p in self.files:
+            try:
+                return scan_intensity_scale(p, self._given_scale)
+            except (EliotError, OSError):
+                continue
+        return self._given_scale
 
     def __repr__(self) -> str:
         return f"ScanFolder({str(self.path)!r}, len={len(self)})"
@@ -366,7 +442,7 @@ class ScanFolder(ScanDataset):
         return len(self.files)
 
     def __getitem__(self, index: int) -> np.ndarray:
-        return read_scan(self.files[index], intensity_scale=self.intensity_scale)
+        return read_scan(self.files[index])
 
     def scan_path(self, index: int) -> Path:
         return self.files[index]
@@ -391,6 +467,9 @@ class ScanFolder(ScanDataset):
             raise EliotError("file name is not a timestamp", path=bad)
         if numeric:
             values = np.array([float(s) for s in stems])
+            if not np.all(np.isfinite(values)):
+                bad = self.files[int(np.flatnonzero(~np.isfinite(values))[0])]
+                raise EliotError("file name is not a finite timestamp", path=bad)
             is_index = np.array_equal(values, np.arange(len(values))) or np.array_equal(
                 values, np.arange(1, len(values) + 1)
             )
