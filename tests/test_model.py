@@ -508,6 +508,26 @@ def test_weights_with_invalid_config_metadata_name_file_and_field(tmp_path, smal
         load_weights(notjson)
 
 
+def test_weights_that_would_crash_inference_are_refused_at_load(tmp_path, small_model):
+    import json
+
+    from safetensors.torch import save_file
+
+    state = {k: v.contiguous() for k, v in small_model.state_dict().items()}
+    nan = {k: torch.full_like(v, float("nan")) if v.is_floating_point() else v for k, v in state.items()}
+    path = tmp_path / "nan.safetensors"
+    save_file(nan, str(path), metadata={"eliot_config": small_model.config.model_dump_json()})
+    with pytest.raises(EliotError, match=r"nan\.safetensors: \d+ tensor\(s\) with NaN / Inf values"):
+        load_weights(path)
+    for section, key, value in (("input", "num_points", 10**12), ("set_abstraction", "n_key", 10**9)):
+        data = small_model.config.model_dump(mode="json")
+        data[section][key] = value
+        path = tmp_path / f"{key}.safetensors"
+        save_file(state, str(path), metadata={"eliot_config": json.dumps(data)})
+        with pytest.raises(EliotError, match=rf"{section}\.{key} = {value} is above 1048576"):
+            load_weights(path)
+
+
 # --------------------------------------------------------------------------- learning
 
 

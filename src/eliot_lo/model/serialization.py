@@ -5,6 +5,10 @@ buffers, including the Fourier matrices and batch-norm statistics) and, in the m
 key ``eliot_config``, the :class:`ModelConfig` as JSON; ``load_weights`` rebuilds the model
 from that config and loads the tensors strictly. The file is written to a temporary name
 and renamed, so a crash never leaves a half-written checkpoint.
+
+Weights that would load and then crash inference are refused at load (:class:`EliotError`
+naming the file): a tensor with NaN / Inf values, or a size setting of the config (any
+integer: point budget, keypoints, queries, widths, neighbours) above :data:`MAX_SIZE`.
 """
 
 from __future__ import annotations
@@ -24,6 +28,21 @@ from eliot_lo.model.eliot import ELiOT, build_model
 __all__ = ["save_weights", "load_weights", "read_config", "FORMAT"]
 
 FORMAT = "eliot-lo/weights-v1"
+#: the largest integer setting a weights file may carry (points, keypoints, widths, ...):
+#: 2**20, far above any preset (the kitti one's largest is 8192) and far below what
+#: would try to allocate terabytes
+MAX_SIZE = 2**20
+
+
+def _oversized(value, where: str = ""):
+    """``(setting, value)`` of the first integer in a config dump above :data:`MAX_SIZE`."""
+    if isinstance(value, dict):
+        items = ((f"{where}.{k}" if where else str(k), v) for k, v in value.items())
+    elif isinstance(value, list):
+        items = ((f"{where}[{i}]", v) for i, v in enumerate(value))
+    else:
+        return (where, value) if isinstance(value, int) and not isinstance(value, bool) and value > MAX_SIZE else None
+    return next((found for key, v in items if (found := _oversized(v, key)) is not None), None)
 
 
 def save_weights(model: ELiOT, cfg: ModelConfig | None, path: str | Path) -> Path:
@@ -73,12 +92,16 @@ def read_config(path: str | Path) -> ModelConfig:
     except ValueError as exc:
         raise EliotError(f"model config in the metadata is not JSON ({exc})", path=path) from None
     try:
-        return ModelConfig.model_validate(data)
+        cfg = ModelConfig.model_validate(data)
     except ValidationError as exc:
         msgs = "; ".join(
             f"{'.'.join(str(p) for p in e['loc']) or 'config'}: {e['msg']}" for e in exc.errors()
         )
         raise EliotError(f"invalid model config in the metadata: {msgs}", path=path) from None
+    big = _oversized(cfg.model_dump())
+    if big is not None:
+        raise EliotError(f"model config in the metadata: {big[0]} = {big[1]} is above {MAX_SIZE}", path=path)
+    return cfg
 
 
 def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> ELiOT:
@@ -106,5 +129,8 @@ def load_weights(path: str | Path, map_location: str | torch.device = "cpu") -> 
         if unexpected:
             parts.append(f"{len(unexpected)} unexpected tensor(s), e.g. {unexpected[0]}")
         raise EliotError("weights do not match the model config: " + "; ".join(parts), path=path)
+    bad = [k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise EliotError(f"{len(bad)} tensor(s) with NaN / Inf values, e.g. {bad[0]}", path=path)
     model.load_state_dict(state, strict=True)
     return model.to(map_location).eval()
