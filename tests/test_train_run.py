@@ -103,6 +103,32 @@ def test_resume_after_crash_repeats_the_uninterrupted_run(root, tmp_path):
         assert torch.equal(v, b["state_dict"][k]), k  # bit-identical weights
 
 
+def test_best_checkpoint_after_a_kill_and_resume_is_the_uninterrupted_runs(root, tmp_path, monkeypatch):
+    """Validation at steps 3, 6, 9 scores 10.7, 32.5, 40.0 (forced); a run killed at step 4
+    (after step 3's checkpoint and validation) and resumed keeps step 3 as the best."""
+    from eliot_lo.train.module import EliotLightningModule
+
+    scores = {3: 10.7, 6: 32.5, 9: 40.0}
+
+    def on_validation_epoch_end(self):
+        if not self.trainer.sanity_checking:
+            self.log("val/t_rel", scores[self.trainer.global_step])
+
+    monkeypatch.setattr(EliotLightningModule, "on_validation_epoch_end", on_validation_epoch_end)
+    cfg = _cfg(tmp_path, "trainer.max_steps=9", "val.every_n_steps=3", "val.sanity_steps=0")
+    with pytest.raises(Crash):
+        train(cfg, root, tmp_path / "b", callbacks=[CrashAt(4)], export=False)
+    result = train(cfg, root, tmp_path / "b", resume=True)
+    best = _ckpt(result.best_checkpoint)
+    assert best["global_step"] == 3
+    state = next(v for k, v in best["callbacks"].items() if "val/t_rel" in k)
+    assert float(state["best_model_score"]) == pytest.approx(10.7)
+    import json
+
+    info = json.loads((tmp_path / "b" / "model.json").read_text())  # the exported weights are step 3's
+    assert info["global_step"] == 3 and info["metrics"]["val/t_rel"] == pytest.approx(10.7)
+
+
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(root, tmp_path, monkeypatch):
     import eliot_lo.model.losses as losses
 

@@ -133,7 +133,18 @@ class StopAwareCheckpoint(ModelCheckpoint):
 
 class LastCheckpoint(StopAwareCheckpoint):
     """``last.ckpt`` every ``n`` optimizer steps and once more when training ends (unless it
-    stopped on a non-finite loss or gradient: then the last good file is kept)."""
+    stopped on a non-finite loss or gradient: then the last good file is kept).
+
+    A step that also validates writes it again after the validation (and after the best
+    checkpoint's callback, listed before this one, has taken its score): the file written
+    before it would resume with the best score of the step before, and a worse later
+    validation would then replace ``best.ckpt``."""
+
+    def on_validation_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        super().on_validation_end(trainer, pl_module)
+        if (not _stopped(pl_module) and not trainer.sanity_checking
+                and self._last_global_step_saved == trainer.global_step and trainer.global_step > 0):
+            trainer.save_checkpoint(Path(self.dirpath) / LAST)
 
     def __init__(self, dirpath: Path, every_n_train_steps: int):
         super().__init__(dirpath=dirpath, filename=Path(LAST).stem, monitor=None, save_top_k=1,
@@ -233,11 +244,11 @@ def build_trainer(
     t = cfg.trainer
     out_dir = Path(out_dir)
     ckpt_dir = out_dir / CHECKPOINT_DIR
-    cbs: list[Callback] = [
+    cbs: list[Callback] = [  # best before last: see LastCheckpoint
         _RunFiles(cfg, out_dir),
-        LastCheckpoint(ckpt_dir, t.checkpoint_every_n_steps),
         StopAwareCheckpoint(dirpath=ckpt_dir, filename=Path(BEST).stem, monitor="val/t_rel", mode="min",
                             save_top_k=1, enable_version_counter=False, auto_insert_metric_name=False),
+        LastCheckpoint(ckpt_dir, t.checkpoint_every_n_steps),
     ]
     if t.progress_bar:
         from lightning.pytorch.callbacks import RichProgressBar
