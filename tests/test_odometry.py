@@ -401,3 +401,20 @@ def test_learned_on_a_simulated_sequence(method, sim_root, weights):
     res = OdometryPipeline(seq, make_estimator(method, weights=weights), None, max_frames=8, progress=False).run()
     assert res.poses.shape == (8, 4, 4) and np.isfinite(res.poses).all()
     assert res.metrics["summary"]["ate_rmse"] is not None
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_hopeless_input_is_the_same_error_for_every_method(method, weights, tmp_path, capsys):
+    """Six scans of 1000 points all at the origin: nothing any method could align."""
+    from eliot_lo.cli import main
+    from eliot_lo.io.kitti import write_velodyne_bin
+
+    for k in range(6):
+        write_velodyne_bin(tmp_path / "scans" / f"{k:06d}.bin", np.zeros((1000, 4), np.float32))
+    extra = ["-w", str(weights)] if method in ("eliot", "eliot_gicp") else []
+    rc = main(["odometry", str(tmp_path / "scans"), "-m", method, "-o", str(tmp_path / "res"), "--no-progress", *extra])
+    err = capsys.readouterr().err.splitlines()
+    assert rc == 2, err
+    assert err[-1].startswith("eliot: error: ") and "frames could not be used" in err[-1], err
+    assert "1 points after 0.25 m voxel downsampling, at least 100 needed" in err[-1]
+    assert not (tmp_path / "res").exists()

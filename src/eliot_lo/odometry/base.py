@@ -12,7 +12,10 @@ What the base class does for every method, so that the methods only implement th
 registration itself (:meth:`Estimator._register`):
 
 * validation of the input scan (:func:`as_scan`: shape ``(N, 4)``, non-finite rows
-  dropped, physical coordinates, enough points), raising :class:`~eliot_lo.errors.EliotError`;
+  dropped, physical coordinates, enough points; :func:`check_voxels`: spread over at least
+  :attr:`Estimator.min_voxels` cells of :attr:`Estimator.voxel_size` m, the one rule for a
+  scan too small to register, the same for every method), raising
+  :class:`~eliot_lo.errors.EliotError`;
 * the first frame defines the world: ``T_world_lidar_0 = I``;
 * the constant-velocity prediction ``T_world_pred = T_world_{k-1} @ T_{k-2}_{k-1}`` handed
   to the method as its initial guess (the motion model of KISS-ICP and of most
@@ -46,7 +49,10 @@ import numpy as np
 from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
 
-__all__ = ["MAX_COORDINATE", "Estimator", "FrameOutcome", "FrameToFrameEstimator", "as_scan"]
+__all__ = [
+    "MAX_COORDINATE", "MIN_VOXELS", "VOXEL_SIZE", "Estimator", "FrameOutcome", "FrameToFrameEstimator", "as_scan",
+    "check_voxels",
+]
 
 #: m; a LiDAR point farther than this along any axis is not a measurement. No LiDAR ranges
 #: 10 km (automotive sensors: 100-300 m, long-range ones ~1 km); such values come from a
@@ -89,6 +95,33 @@ def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> n
     return pts
 
 
+#: a scan must occupy at least MIN_VOXELS cells of VOXEL_SIZE m to be registered (the
+#: classic methods' defaults, ``ClassicConfig.min_voxels`` / ``downsampling_resolution``)
+MIN_VOXELS = 100
+VOXEL_SIZE = 0.25
+_SAMPLE = 1024  # points looked at first; the whole scan only when they occupy too few cells
+
+
+def _occupied(xyz: np.ndarray, size: float) -> int:
+    keys = np.floor(xyz / size).astype(np.int64) + (1 << 20)  # within 21 bits: |x| <= MAX_COORDINATE
+    return len(np.unique((keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]))
+
+
+def check_voxels(pts: np.ndarray, *, voxel_size: float = VOXEL_SIZE, min_voxels: int = MIN_VOXELS) -> None:
+    """Raise :class:`EliotError` when the points of a valid scan (:func:`as_scan`) occupy
+    fewer than ``min_voxels`` cells of ``voxel_size`` m (all at one place: nothing to align)."""
+    xyz = pts[:, :3]
+    step = max(1, len(xyz) // _SAMPLE)
+    n = _occupied(xyz[::step], voxel_size)
+    if n < min_voxels and step > 1:  # a lower bound only: count them all
+        n = _occupied(xyz, voxel_size)
+    if n < min_voxels:
+        raise EliotError(
+            f"scan has {n} points after {voxel_size:g} m voxel downsampling, at least {min_voxels} "
+            "needed to register it (min_voxels)"
+        )
+
+
 @dataclass(frozen=True)
 class FrameOutcome:
     """What :meth:`Estimator.register_many` did with one frame."""
@@ -117,6 +150,9 @@ class Estimator(abc.ABC):
     name: str = "estimator"
     #: fewest valid points a scan must have (checked before :meth:`_prepare`)
     min_points: int = 10
+    #: fewest cells of ``voxel_size`` m its points must occupy (:func:`check_voxels`)
+    min_voxels: int = MIN_VOXELS
+    voxel_size: float = VOXEL_SIZE
     #: whether :meth:`_batch` shares work across frames, so that :meth:`register_many` of
     #: several frames is faster than one call per frame (ELiOT's offline batched mode)
     batched: bool = False
@@ -134,7 +170,7 @@ class Estimator(abc.ABC):
         Raises :class:`EliotError` for a scan that is not plausible or that the method
         rejects (nothing is recorded then); :meth:`register_many` skips such frames instead.
         """
-        item = self._batch([self._prepare(as_scan(points, min_points=self.min_points))])[0]
+        item = self._batch([self._prepare(self._scan(points))])[0]
         return self._commit(item, timestamp)
 
     def register_many(
@@ -159,7 +195,7 @@ class Estimator(abc.ABC):
             if frame is None:
                 continue
             try:
-                ready[i] = self._prepare(as_scan(frame, min_points=self.min_points))
+                ready[i] = self._prepare(self._scan(frame))
             except EliotError as exc:
                 errors[i] = exc
         items = dict(zip(ready, self._batch(list(ready.values())))) if ready else {}
@@ -174,6 +210,12 @@ class Estimator(abc.ABC):
                     errors[i] = exc
             out.append(FrameOutcome(self.skip_frame(timestamp), "skipped", errors.get(i)))
         return out
+
+    def _scan(self, points: np.ndarray) -> np.ndarray:
+        """``points`` validated by the rules of every method (:func:`as_scan`, :func:`check_voxels`)."""
+        scan = as_scan(points, min_points=self.min_points)
+        check_voxels(scan, voxel_size=self.voxel_size, min_voxels=self.min_voxels)
+        return scan
 
     def skip_frame(self, timestamp: float | None = None) -> np.ndarray:
         """Account for a frame that could not be read: its pose is the constant-velocity
