@@ -21,8 +21,9 @@ from eliot_lo.cli._options import FRAMES_HELP, THREADS_HELP
 def odometry(
     data: Annotated[Path, typer.Argument(help="KITTI root, sequence folder, scan folder, .bag or ROS 2 bag folder.")],
     method: Annotated[
-        str, typer.Option("--method", "-m", help="eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp or eliot_gicp.")
-    ] = "gicp",
+        str | None,
+        typer.Option("--method", "-m", help="eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp or eliot_gicp (default: gicp, or the --config run's)."),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Results folder (created; replaced with --overwrite).")] = Path("results"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a non-empty results folder.")] = False,
     weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights (.safetensors) for eliot / eliot_gicp (default: the shipped ones).")] = None,
@@ -50,19 +51,18 @@ def odometry(
     from eliot_lo.errors import EliotError
     from eliot_lo.io.dataset import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
+    from eliot_lo.odometry.settings_file import read_method_settings
     from eliot_lo.odometry.registry import (
         LEARNED_METHODS,
         METHOD_TABLE,
-        load_method_options,
         make_estimator,
         method_name,
         with_weights,
     )
 
     check_output_dir(out, "--out", overwrite=overwrite)
-    key = method_name(method)
+    key, options = read_method_settings(config, method) if config is not None else (method_name(method or "gicp"), {})
     learned = METHOD_TABLE[key].learned
-    options = load_method_options(config) if config is not None else {}
     given = {"weights": weights, "device": device}
     if batch_size is not None and "batch_size" in METHOD_TABLE[key].config.model_fields:
         given["batch_size"] = batch_size
