@@ -203,3 +203,21 @@ def test_parse_list_deduplicates_in_order():
 
     assert parse_list("gicp, kiss_icp,gicp,,icp_pt2pt") == ["gicp", "kiss_icp", "icp_pt2pt"]
     assert parse_list(["08", "07", "08"]) == ["08", "07"]
+
+
+@pytest.mark.parametrize("rich_output", [False, True])
+def test_a_closed_standard_output_is_one_line_exit_2(tmp_path, poses, rich_output):
+    import os
+    import subprocess
+    import sys
+
+    args = ["evaluate", str(poses), str(poses)] if rich_output else ["--version"]
+    read, write = os.pipe()
+    os.close(read)  # `eliot ... | head -c 0`
+    try:
+        proc = subprocess.run([sys.executable, "-m", "eliot_lo", *args], stdout=write, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == "eliot: error: <standard output>: closed before the command finished (broken pipe)\n"

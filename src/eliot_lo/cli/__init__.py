@@ -19,7 +19,9 @@ keeps its last complete checkpoint (they are written atomically). Warnings are p
 from __future__ import annotations
 
 import contextlib
+import errno
 import importlib
+import os
 import signal
 import sys
 import warnings
@@ -97,7 +99,7 @@ def _run(argv: list[str] | None, received: list[int], ClickException: type) -> i
     """Run the command; ``received``: the signals noted while it ran."""
     try:
         try:
-            with _signals_interrupt(), _one_line_warnings():
+            with _signals_interrupt(), _one_line_warnings(), _broken_pipe_is_an_error():
                 rv = app(args=argv, standalone_mode=False)
         except BaseException:
             if received:  # whatever the interrupted code turned the interrupt into
@@ -108,6 +110,13 @@ def _run(argv: list[str] | None, received: list[int], ClickException: type) -> i
         return _exit(exc.exit_code, argv)
     except OSError as exc:  # a file the checks up front could not foresee (disk full, race, ...)
         print(f"eliot: error: {_os_error_message(exc)}", file=sys.stderr)
+        return _exit(EliotError.exit_code, argv)
+    except SystemExit as exc:  # click's answer to a closed standard output: exit 1, no word
+        if not isinstance(exc.__context__, BrokenPipeError):
+            raise
+        with contextlib.suppress(OSError, ValueError):  # nothing more goes there, at exit neither
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        print("eliot: error: <standard output>: closed before the command finished (broken pipe)", file=sys.stderr)
         return _exit(EliotError.exit_code, argv)
     except ClickException as exc:
         exc.show()
@@ -157,6 +166,23 @@ def _signals_interrupt():
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
+def _broken_pipe_is_an_error():
+    """A closed standard output (``eliot ... | head -c 0``) raises ``BrokenPipeError`` from
+    rich too (not its own silent ``SystemExit(1)``), reported in one line, exit 2."""
+    from rich.console import Console
+
+    def on_broken_pipe(self):
+        raise BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE), "<standard output>")
+
+    before = Console.on_broken_pipe
+    Console.on_broken_pipe = on_broken_pipe
+    try:
+        yield
+    finally:
+        Console.on_broken_pipe = before
 
 
 @contextlib.contextmanager
