@@ -221,3 +221,16 @@ def test_a_closed_standard_output_is_one_line_exit_2(tmp_path, poses, rich_outpu
         os.close(write)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr == "eliot: error: <standard output>: closed before the command finished (broken pipe)\n"
+
+
+def test_export_never_replaces_existing_weights_without_overwrite(capsys, tmp_path):
+    ckpt = tmp_path / "last.ckpt"
+    ckpt.write_bytes(b"not read: the output is checked first")
+    for existing in ("model.safetensors", "model.json"):
+        (tmp_path / existing).write_text("mine")
+        rc, err = run(capsys, "export", ckpt, "--out", tmp_path / "model.safetensors")
+        one_line_error(rc, err, f"{tmp_path / existing}: --out: exists; pass --overwrite")
+        assert (tmp_path / existing).read_text() == "mine"
+        (tmp_path / existing).unlink()
+    rc, err = run(capsys, "export", ckpt, "--out", tmp_path / "model.safetensors", "--overwrite")
+    one_line_error(rc, err, "cannot read checkpoint")  # --overwrite: on to reading it

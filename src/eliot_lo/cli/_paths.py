@@ -100,14 +100,19 @@ def _check_link(path: Path, option: str) -> None:
     raise EliotError(f"{option}: is a symlink to {os.readlink(path)}, which does not exist", path=path)
 
 
-def check_output_file(path: str | Path | None, option: str = "output", *, inputs: Inputs = ()) -> Path | None:
+def check_output_file(
+    path: str | Path | None, option: str = "output", *, inputs: Inputs = (), overwrite: bool = True
+) -> Path | None:
     """Raise :class:`EliotError` when the file ``path`` could not be written, or would
-    replace one of ``inputs`` (``None`` passes)."""
+    replace one of ``inputs`` (``None`` passes); ``overwrite=False`` also refuses an
+    existing file."""
     if path is None:
         return None
     path = Path(path)
     _check_link(path, option)
     check_not_input(path, option, inputs, folder=False)
+    if not overwrite and path.is_file():
+        raise EliotError(f"{option}: exists; pass --overwrite to replace it", path=path)
     if path.is_dir():
         raise EliotError(f"{option}: is a folder, expected a file name", path=path)
     _check_parent(path, option)

@@ -13,11 +13,13 @@ def export(
     out: Annotated[Path, typer.Option("--out", "-o", help="Weights file to write (.safetensors).")] = Path(
         "model.safetensors"
     ),
+    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing weights (and their .json).")] = False,
 ) -> None:
     """Export the network of a checkpoint; load it with eliot_lo.model.serialization.load_weights."""
     from eliot_lo.cli._paths import check_output_file
     from eliot_lo.train.trainer import export_checkpoint
 
-    check_output_file(out, "--out", inputs=[checkpoint])  # before the checkpoint is read
+    for path in (out, out.with_suffix(".json")):  # before the checkpoint is read
+        check_output_file(path, "--out", inputs=[checkpoint], overwrite=overwrite)
     path = export_checkpoint(checkpoint, out)
     typer.echo(f"wrote {path} and {path.with_suffix('.json')}")
