@@ -333,6 +333,20 @@ def test_export_cli(root, tmp_path, capsys):
     assert main(["train", "--config", "tiny", "--data", str(tmp_path / "nowhere")]) == 2
 
 
+def test_train_shows_steps_of_the_run_and_none_of_the_libraries_notes(root, tmp_path, capfd):
+    """A step-limited run resumed mid-epoch: one bar of optimizer steps (no ``Epoch 1/-2``,
+    no ``9/5``), no Lightning tips, device listings or deprecation warnings."""
+    args = ["train", "--config", "tiny", "--data", str(root), "--out", str(tmp_path / "run"), *FAST,
+            f"data.cache_dir={tmp_path.parent / 'cache'}", "trainer.progress_bar=true"]
+    assert main([*args, "trainer.max_steps=3"]) == 0
+    assert main([*args, "--resume", "trainer.max_steps=5"]) == 0
+    out, err = capfd.readouterr()
+    assert "steps" in out and "5/5" in out and "3/3" in out, out
+    assert "Epoch" not in out and "/-" not in out, out
+    for note in ("Tip", "GPU available", "deprecated", "Deprecat", "exists and is not empty"):
+        assert note not in out + err, (note, out + err)
+
+
 def test_nan_on_a_checkpoint_step_keeps_the_previous_checkpoint(root, tmp_path, monkeypatch):
     """checkpoint_every_n_steps=3: the NaN batch is the 6th, whose optimizer step would
     bring global_step to 6, a checkpoint step. last.ckpt must stay the step-3 save."""

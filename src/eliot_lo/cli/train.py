@@ -24,6 +24,7 @@ def train(
     SLURM each process runs this same command. After a kill, rerun with --resume.
     """
     import logging
+    import warnings
 
     from eliot_lo.cli._paths import check_output_dir
 
@@ -36,6 +37,11 @@ def train(
     from eliot_lo.train.trainer import train as run_training
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for name in ("lightning.pytorch", "lightning.fabric"):  # their tips and device listings
+        logging.getLogger(name).setLevel(logging.WARNING)
+    for category in (DeprecationWarning, FutureWarning):  # the libraries' notes to their own users
+        warnings.filterwarnings("ignore", category=category)
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")  # --resume
     cfg = load_experiment_config(config, overrides or [])
     out_dir = out if out is not None else Path("runs") / cfg.name
     check_output_dir(out_dir, "--out")

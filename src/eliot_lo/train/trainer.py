@@ -171,6 +171,31 @@ class _RunFiles(Callback):
             atomic_write_text(self.out_dir / "config.yaml", self.cfg.to_yaml())
 
 
+def _step_progress_bar() -> Callback:
+    """Lightning's rich bar counting the run's optimizer steps (``steps 9/500``): a run is
+    limited by ``trainer.max_steps`` (its epochs are unbounded: Lightning would show
+    ``Epoch 3/-2``, and a resumed epoch ``9/5``)."""
+    from lightning.pytorch.callbacks import RichProgressBar
+
+    class StepProgressBar(RichProgressBar):
+        @property
+        def total_train_batches(self) -> int:
+            return int(self.trainer.max_steps)
+
+        def _get_train_description(self, current_epoch: int) -> str:
+            return f"{'steps':{len(self.validation_description)}}"
+
+        def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+            super().on_train_epoch_start(trainer, pl_module)
+            self._update(self.train_progress_bar_id, trainer.global_step)
+
+        def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, *args: Any, **kwargs: Any) -> None:
+            super().on_train_batch_end(trainer, pl_module, *args, **kwargs)
+            self._update(self.train_progress_bar_id, trainer.global_step)
+
+    return StepProgressBar()
+
+
 # --------------------------------------------------------------------------- data
 
 
@@ -251,9 +276,7 @@ def build_trainer(
         LastCheckpoint(ckpt_dir, t.checkpoint_every_n_steps),
     ]
     if t.progress_bar:
-        from lightning.pytorch.callbacks import RichProgressBar
-
-        cbs.append(RichProgressBar())
+        cbs.append(_step_progress_bar())
     cbs.extend(callbacks)
     logger: Any = False
     if loggers:
