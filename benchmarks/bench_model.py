@@ -144,9 +144,14 @@ class Stopwatch:
 
 
 def encode_timed(model, points: torch.Tensor, sw: Stopwatch):
-    """``model.encode`` split into stages (same operations, in the same order)."""
+    """``model.encode`` split into stages (same operations, in the same order); the
+    correspondence variant (``irfe.mode: knn``) is timed as one ``encode`` stage."""
     from eliot_lo.model.eliot import ScanFeatures
 
+    if model.flow is not None:
+        out = model.encode(points)
+        sw.lap("encode")
+        return out
     sa = model.sa
     points = model._check_points(points)
     order = hash_order(points) if model.point_order == "hash" else None
@@ -169,7 +174,12 @@ def encode_timed(model, points: torch.Tensor, sw: Stopwatch):
 
 
 def pair_timed(model, feat_p, feat_q, sw: Stopwatch) -> torch.Tensor:
-    """``model.forward_features`` split into transformer and head."""
+    """``model.forward_features`` split into transformer and head (the correspondence
+    variant, which has no decoder: one ``pair`` stage)."""
+    if model.flow is not None:
+        dq = model.forward_features(feat_p, feat_q)["dq"]
+        sw.lap("pair")
+        return dq
     s = torch.cat([feat_p.pos, feat_q.pos, feat_p.features, feat_q.features], dim=-1)
     memory = model.enc_to_dec(model.encoder(model.irfe_proj(s)))
     q_xyz = feat_q.xyz[:, : model.n_query]
@@ -268,7 +278,7 @@ def bench_preset(name: str, args, device: torch.device, scans, peaks: dict) -> d
         def step():
             with autocast(device, train_precision):
                 out = model(batch_p, batch_q)
-            loss = dual_quat_loss(out["dq_raw"], dq_gt)["loss"]
+            loss = dual_quat_loss(out.get("dq_raw", out["dq"]), dq_gt)["loss"]  # the flow variant: its pose
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
