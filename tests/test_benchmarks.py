@@ -1,5 +1,5 @@
-"""The scripts of ``benchmarks/``: each one imports and parses its options (default suite);
-the network benchmark runs every shipped preset, the correspondence variant included (slow)."""
+"""The scripts of ``benchmarks/``: each one imports and parses its options; the network
+benchmark measures both network variants (on small scans)."""
 
 from __future__ import annotations
 
@@ -33,11 +33,20 @@ def test_every_benchmark_script_imports_and_parses_its_options(monkeypatch, caps
     assert "usage" in capsys.readouterr().out.lower()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("preset", ["small_flow", "tiny"])
-def test_the_network_benchmark_runs_every_variant(monkeypatch, tmp_path, preset):
-    out = tmp_path / "r.json"
-    args = ["--presets", preset, "--frames", "2", "--repeat", "1", "--train-batch", "1", "--num-points", "512",
-            "--precision", "fp32", "--threads", "1", "--json", str(out)]
-    assert _run(monkeypatch, BENCHMARKS / "bench_model.py", *args) == 0
-    assert out.is_file()
+def test_the_network_benchmark_runs_every_variant(monkeypatch, preset):
+    """``bench_model.py``'s measurements (size, FLOPs, latency, training step, streaming split)
+    on small synthetic scans, for the correspondence variant and the paper's network."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import torch
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import bench_model
+
+    rng = np.random.default_rng(0)
+    scans = [bench_model.synthetic_hdl64_scan(rng, np.array([x, 0.0, 0.0]), beams=16, azimuths=256) for x in (0, 1, 2)]
+    args = SimpleNamespace(num_points=512, precision=["fp32"], repeat=1, skip_train=False, train_batch=1)
+    res = bench_model.bench_preset(preset, args, torch.device("cpu"), scans, {"fp32": 1e9})
+    assert res["train"]["pairs_per_s"] > 0 and res["streaming"][0]["frames"] == 2  # the first is warm-up
