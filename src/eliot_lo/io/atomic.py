@@ -270,7 +270,8 @@ class Staging:
     Use as a context manager: on any exception (or a signal) every temporary is removed and
     no destination changes; :meth:`commit` (one :func:`commit` block) renames them all.
     A new or empty destination folder is replaced whole; the files of a non-empty one are
-    added to it (a file of the same name replaced), the rest of it kept.
+    added to it (a file of the same name replaced), the rest of it kept. Stale temporaries
+    of a destination (:func:`remove_stale`) are removed first.
     """
 
     def __init__(self) -> None:
@@ -288,6 +289,7 @@ class Staging:
         """The temporary file to write instead of ``dest``."""
         dest = Path(dest)
         self._mkdirs(dest.parent)
+        remove_stale(dest)
         tmp = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest.parent)
         self._temps.append(tmp)
         self._moves.append((tmp / dest.name, dest, False))
@@ -299,6 +301,7 @@ class Staging:
         whole = not dest.is_dir() or not any(dest.iterdir())
         parent = dest.parent if whole else dest
         self._mkdirs(parent)
+        remove_stale(parent / dest.name)
         tmp = make_temp_dir(parent, f".{dest.name}.tmp-", dest=dest)
         self._temps.append(tmp)
         self._moves.append((tmp, dest, whole))
