@@ -8,6 +8,12 @@ from typing import Annotated
 import typer
 
 
+def _no_library_notes(record) -> bool:
+    """Drop Lightning's tips and its listing of absent accelerators (``GPU available: False``)."""
+    text = record.getMessage()
+    return not (text.startswith("💡") or " available: " in text)
+
+
 def train(
     data: Annotated[Path, typer.Option("--data", help="KITTI-layout root (sequences/, poses/).")],
     config: Annotated[str, typer.Option("--config", "-c", help="Preset (kitti, sim, sim_cpu, tiny) or YAML file.")] = "kitti",
@@ -38,7 +44,8 @@ def train(
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     for name in ("lightning.pytorch", "lightning.fabric"):  # their tips and device listings
-        logging.getLogger(name).setLevel(logging.WARNING)
+        for handler in [*logging.getLogger(name).handlers, *logging.getLogger().handlers]:
+            handler.addFilter(_no_library_notes)
     for category in (DeprecationWarning, FutureWarning):  # the libraries' notes to their own users
         warnings.filterwarnings("ignore", category=category)
     warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")  # --resume
