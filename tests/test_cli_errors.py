@@ -97,8 +97,16 @@ def test_benchmark_refuses_nonempty_results_before_running(capsys, tmp_path):
     stale.write_text("old\n")
     # a missing data root would be the next error: the results folder is checked first
     rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
-    one_line_error(rc, err, f"{stale.parent}: results folder is not empty", "--overwrite")
+    one_line_error(rc, err, f"{tmp_path / 'res'}: --out: folder is not empty", "--overwrite")
     assert stale.read_text() == "old\n"
+
+
+def test_benchmark_refuses_any_nonempty_out_without_overwrite(capsys, tmp_path):
+    notes = tmp_path / "res" / "notes.txt"  # not a results folder of the run, still replaced by none
+    notes.parent.mkdir()
+    notes.write_text("mine\n")
+    rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
+    one_line_error(rc, err, f"{notes.parent}: --out: folder is not empty", "--overwrite")
 
 
 # ------------------------------------------------------------------ unforeseen OS errors
@@ -195,3 +203,34 @@ def test_parse_list_deduplicates_in_order():
 
     assert parse_list("gicp, kiss_icp,gicp,,icp_pt2pt") == ["gicp", "kiss_icp", "icp_pt2pt"]
     assert parse_list(["08", "07", "08"]) == ["08", "07"]
+
+
+@pytest.mark.parametrize("rich_output", [False, True])
+def test_a_closed_standard_output_is_one_line_exit_2(tmp_path, poses, rich_output):
+    import os
+    import subprocess
+    import sys
+
+    args = ["evaluate", str(poses), str(poses)] if rich_output else ["--version"]
+    read, write = os.pipe()
+    os.close(read)  # `eliot ... | head -c 0`
+    try:
+        proc = subprocess.run([sys.executable, "-m", "eliot_lo", *args], stdout=write, stderr=subprocess.PIPE,
+                              text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == "eliot: error: <standard output>: closed before the command finished (broken pipe)\n"
+
+
+def test_export_never_replaces_existing_weights_without_overwrite(capsys, tmp_path):
+    ckpt = tmp_path / "last.ckpt"
+    ckpt.write_bytes(b"not read: the output is checked first")
+    for existing in ("model.safetensors", "model.json"):
+        (tmp_path / existing).write_text("mine")
+        rc, err = run(capsys, "export", ckpt, "--out", tmp_path / "model.safetensors")
+        one_line_error(rc, err, f"{tmp_path / existing}: --out: exists; pass --overwrite")
+        assert (tmp_path / existing).read_text() == "mine"
+        (tmp_path / existing).unlink()
+    rc, err = run(capsys, "export", ckpt, "--out", tmp_path / "model.safetensors", "--overwrite")
+    one_line_error(rc, err, "cannot read checkpoint")  # --overwrite: on to reading it

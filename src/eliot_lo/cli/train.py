@@ -8,6 +8,12 @@ from typing import Annotated
 import typer
 
 
+def _no_library_notes(record) -> bool:
+    """Drop Lightning's tips and its listing of absent accelerators (``GPU available: False``)."""
+    text = record.getMessage()
+    return not (text.startswith("💡") or " available: " in text)
+
+
 def train(
     data: Annotated[Path, typer.Option("--data", help="KITTI-layout root (sequences/, poses/).")],
     config: Annotated[str, typer.Option("--config", "-c", help="Preset (kitti, sim, sim_cpu, tiny) or YAML file.")] = "kitti",
@@ -24,6 +30,7 @@ def train(
     SLURM each process runs this same command. After a kill, rerun with --resume.
     """
     import logging
+    import warnings
 
     from eliot_lo.cli._paths import check_output_dir
 
@@ -36,6 +43,12 @@ def train(
     from eliot_lo.train.trainer import train as run_training
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    for name in ("lightning.pytorch", "lightning.fabric"):  # their tips and device listings
+        for handler in [*logging.getLogger(name).handlers, *logging.getLogger().handlers]:
+            handler.addFilter(_no_library_notes)
+    for category in (DeprecationWarning, FutureWarning):  # the libraries' notes to their own users
+        warnings.filterwarnings("ignore", category=category)
+    warnings.filterwarnings("ignore", message=r"Checkpoint directory .* exists and is not empty")  # --resume
     cfg = load_experiment_config(config, overrides or [])
     out_dir = out if out is not None else Path("runs") / cfg.name
     check_output_dir(out_dir, "--out")

@@ -1,0 +1,52 @@
+"""The scripts of ``benchmarks/``: each one imports and parses its options; the network
+benchmark measures both network variants (on small scans)."""
+
+from __future__ import annotations
+
+import runpy
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+SCRIPTS = sorted(BENCHMARKS.glob("*.py"))
+
+
+def _run(monkeypatch, script: Path, *args: str) -> int:
+    monkeypatch.setattr(sys, "argv", [str(script), *args])
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
+def test_there_are_benchmark_scripts():
+    assert len(SCRIPTS) >= 10
+
+
+@pytest.mark.parametrize("script", SCRIPTS, ids=[p.stem for p in SCRIPTS])
+def test_every_benchmark_script_imports_and_parses_its_options(monkeypatch, capsys, script):
+    assert _run(monkeypatch, script, "--help") == 0
+    assert "usage" in capsys.readouterr().out.lower()
+
+
+@pytest.mark.parametrize("preset", ["small_flow", "tiny"])
+def test_the_network_benchmark_runs_every_variant(monkeypatch, preset):
+    """``bench_model.py``'s measurements (size, FLOPs, latency, training step, streaming split)
+    on small synthetic scans, for the correspondence variant and the paper's network."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    import torch
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    import bench_model
+
+    rng = np.random.default_rng(0)
+    scans = [bench_model.synthetic_hdl64_scan(rng, np.array([x, 0.0, 0.0]), beams=16, azimuths=256) for x in (0, 1, 2)]
+    args = SimpleNamespace(num_points=512, precision=["fp32"], repeat=1, skip_train=False, train_batch=1)
+    res = bench_model.bench_preset(preset, args, torch.device("cpu"), scans, {"fp32": 1e9})
+    assert res["train"]["pairs_per_s"] > 0 and res["streaming"][0]["frames"] == 2  # the first is warm-up
