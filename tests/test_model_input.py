@@ -12,12 +12,8 @@ from eliot_lo.errors import EliotError
 from eliot_lo.model import build_model, load_model_config
 from eliot_lo.model.preprocess import prepare_scan, voxel_budget
 from eliot_lo.model.serialization import save_weights
-from eliot_lo.odometry.learned import (
-    EliotConfig,
-    EliotPredictor,
-    auto_intensity_scale,
-    unit_intensity,
-)
+from eliot_lo.io.dataset import unit_intensity
+from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, auto_intensity_scale
 
 C2F_TINY = dict(
     input={"num_points": 512, "max_range": None},

@@ -70,11 +70,9 @@ __all__ = [
     "EliotGicpConfig",
     "EliotGicpEstimator",
     "EliotPredictor",
-    "INTENSITY_SCALES",
     "SHIPPED_WEIGHTS",
     "auto_intensity_scale",
     "shipped_weights",
-    "unit_intensity",
 ]
 
 #: the package's default ELiOT weights (``eliot_lo/weights/README.md``)
@@ -89,35 +87,23 @@ def shipped_weights() -> Path | None:
     return path if path.is_file() else None
 
 
-#: full-scale intensities that ``intensity_scale: auto`` recognises, smallest first
-INTENSITY_SCALES = (1.0, 255.0, 65535.0)
-
-
 def auto_intensity_scale(intensity: np.ndarray) -> float:
-    """The smallest of :data:`INTENSITY_SCALES` at or above the largest finite intensity of a
-    scan (1 for KITTI's reflectance, 255 for 8-bit drivers); :class:`EliotError` beyond.
-    A scale other than 1 is said in a ``UserWarning``."""
+    """The full-reflectance value of a scan's intensities by the readers' rule
+    (:func:`eliot_lo.io.dataset.scale_of_values`: 1 for KITTI's reflectance, 255 for 8-bit
+    drivers, 65535); :class:`EliotError` beyond. A scale other than 1 is said in a
+    ``UserWarning``."""
+    from eliot_lo.io.dataset import scale_of_values
+
+    scale = scale_of_values(intensity)
     finite = intensity[np.isfinite(intensity)]
     top = float(finite.max()) if len(finite) else 0.0
-    for scale in INTENSITY_SCALES:
-        if top <= scale:
-            if scale != 1.0:
-                warnings.warn(f"intensities up to {top:g}: read as a 0-{scale:g} scale and divided by "
-                              f"{scale:g} (set intensity_scale to override)", stacklevel=3)
-            return scale
-    raise EliotError(f"intensities up to {top:g} have no known scale: set the eliot method's "
-                     "intensity_scale (the stored value of full reflectance)")
-
-
-def unit_intensity(points: np.ndarray, scale: float) -> np.ndarray:
-    """``points`` (a copy) with the intensity column divided by ``scale`` and kept in [0, 1]:
-    NaN or negative -> 0, above the scale -> 1. The coordinates are untouched."""
-    out = np.array(points, dtype=np.float32, copy=True)
-    inten = out[:, 3] / np.float32(scale)
-    inten[~(inten > 0)] = 0.0  # NaN and negative
-    np.minimum(inten, 1.0, out=inten)
-    out[:, 3] = inten
-    return out
+    if scale is None:
+        raise EliotError(f"intensities up to {top:g} have no known scale: set the eliot method's "
+                         "intensity_scale (the stored value of full reflectance)")
+    if scale != 1.0:
+        warnings.warn(f"intensities up to {top:g}: read as a 0-{scale:g} scale and divided by "
+                      f"{scale:g} (set intensity_scale to override)", stacklevel=3)
+    return scale
 
 
 class EliotConfig(BaseModel):
@@ -216,6 +202,8 @@ class EliotPredictor:
             return points[:, :3]
         if self.intensity_scale is None:
             self.intensity_scale = auto_intensity_scale(points[:, 3])
+        from eliot_lo.io.dataset import unit_intensity
+
         return unit_intensity(points, self.intensity_scale)
 
     def encode(self, prepared: Sequence[np.ndarray]) -> Any:
