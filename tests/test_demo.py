@@ -13,7 +13,7 @@ def test_demo_writes_table_and_results(tmp_path, capsys):
     argv = ["demo", "--out", str(out), "--frames", "0:20", "--methods", "gicp", "--azimuth-bins", "256"]
     assert main(argv) == 0
     table = json.loads((out / "table.json").read_text())
-    methods = ["gicp"] + (["eliot", "eliot_gicp"] if shipped_weights() is not None else [])
+    methods = ["gicp"] + (["eliot", "eliot_gicp", "eliot_kiss"] if shipped_weights() is not None else [])
     assert table["methods"] == methods
     (sid,) = table["sequences"]  # 07 when the KITTI ground truth is there, else 00 (a random drive)
     assert sid in ("07", "00")

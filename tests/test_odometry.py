@@ -20,7 +20,7 @@ from _helpers_odometry import sim_root, tiny_weights  # noqa: F401 (fixture)
 from _helpers_street import street_drive
 
 CLASSIC = ["icp_pt2pt", "icp_pt2pl", "gicp", "kiss_icp"]
-LEARNED = ["eliot", "eliot_gicp"]
+LEARNED = ["eliot", "eliot_gicp", "eliot_kiss"]
 
 
 @pytest.fixture(scope="module")

@@ -58,11 +58,13 @@ def method_thread_options(method: str, threads: int, options: dict[str, Any], *,
     key = "max_num_threads" if method == "kiss_icp" else "num_threads"
     if override or key not in out:
         out[key] = threads
-    if method == "eliot_gicp":  # the GICP refinement has its own setting
-        gicp = dict(out.get("gicp") or {})
-        if override or "num_threads" not in gicp:
-            gicp["num_threads"] = threads
-        out["gicp"] = gicp
+    # the hybrids' registration has its own setting
+    for hybrid, section, setting in (("eliot_gicp", "gicp", "num_threads"), ("eliot_kiss", "kiss", "max_num_threads")):
+        if method == hybrid:
+            sub = dict(out.get(section) or {})
+            if override or setting not in sub:
+                sub[setting] = threads
+            out[section] = sub
     return out
 
 

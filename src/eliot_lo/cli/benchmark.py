@@ -19,7 +19,7 @@ def benchmark(
     data: Annotated[Path, typer.Option("--data", "-d", help="KITTI odometry root with ground truth.")],
     sequences: Annotated[str, typer.Option("--sequences", "-s", help="Comma-separated ids.")] = "07,08,09,10",
     methods: Annotated[
-        str, typer.Option("--methods", "-m", help="Comma-separated: eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp, eliot_gicp.")
+        str, typer.Option("--methods", "-m", help="Comma-separated: eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp, eliot_gicp, eliot_kiss.")
     ] = "icp_pt2pt,icp_pt2pl,gicp,kiss_icp",
     weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights for eliot / eliot_gicp.")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table and all numbers as JSON here.")] = None,

@@ -90,6 +90,9 @@ __all__ = [
     "PairRegistration",
     "SmallGicpBackend",
     "crop_range",
+    "kiss_icp_config",
+    "kiss_icp_frame",
+    "require_kiss_icp",
 ]
 
 Registration = Literal["ICP", "PLANE_ICP", "GICP"]
@@ -479,6 +482,55 @@ class KissICPConfig(BaseModel):
     )
 
 
+def require_kiss_icp(method: str) -> None:
+    """:class:`EliotError` naming ``method`` when the ``kiss-icp`` package is missing."""
+    try:
+        from kiss_icp.config import KISSConfig  # noqa: F401
+        from kiss_icp.kiss_icp import KissICP  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - a baselines extra
+        raise EliotError(f"method {method} needs the kiss-icp package (pip install 'eliot-lo[baselines]')") from exc
+
+
+def kiss_icp_config(c: KissICPConfig):
+    """The ``kiss_icp.config.KISSConfig`` of the settings ``c``."""
+    from kiss_icp.config import KISSConfig
+    from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
+
+    return KISSConfig(
+        data=DataConfig(max_range=c.max_range, min_range=c.min_range, deskew=c.deskew),
+        mapping=MappingConfig(
+            voxel_size=c.voxel_size if c.voxel_size is not None else c.max_range / 100.0,
+            max_points_per_voxel=c.max_points_per_voxel,
+        ),
+        registration=RegistrationConfig(
+            max_num_iterations=c.max_num_iterations,
+            convergence_criterion=c.convergence_criterion,
+            max_num_threads=c.max_num_threads,
+        ),
+        adaptive_threshold=AdaptiveThresholdConfig(
+            fixed_threshold=c.fixed_threshold,
+            initial_threshold=c.initial_threshold,
+            min_motion_th=c.min_motion_th,
+        ),
+    )
+
+
+def kiss_icp_frame(c: KissICPConfig, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(xyz (N, 3) float64, per-point times)`` of a validated scan, as ``KissICP.register_frame``
+    takes them under the settings ``c`` (KITTI correction; times only with ``deskew``)."""
+    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
+    if c.kitti_correction:
+        from kiss_icp.pybind import kiss_icp_pybind
+
+        xyz = np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(xyz)))
+    if not c.deskew:
+        return xyz, np.zeros(0)
+    # per-point acquisition time in [0, 1] from the azimuth (a spinning sensor that starts
+    # and ends its sweep behind the vehicle, like KITTI's HDL-64E)
+    az = np.arctan2(xyz[:, 1], xyz[:, 0])
+    return xyz, 0.5 - az / (2.0 * np.pi)
+
+
 class KissICPEstimator(Estimator):
     """KISS-ICP (frame-to-local-map point-to-point ICP, adaptive threshold) via ``kiss-icp``.
 
@@ -492,36 +544,12 @@ class KissICPEstimator(Estimator):
     def __init__(self, cfg: KissICPConfig | None = None):
         super().__init__()
         self.cfg = cfg or KissICPConfig()
-        try:
-            from kiss_icp.config import KISSConfig  # noqa: F401
-            from kiss_icp.kiss_icp import KissICP  # noqa: F401
-        except ImportError as exc:  # pragma: no cover - a baselines extra
-            raise EliotError("method kiss_icp needs the kiss-icp package (pip install 'eliot-lo[baselines]')") from exc
+        require_kiss_icp(self.name)
         self._kiss = self._build()
 
     def kiss_config(self):
-        """The ``kiss_icp.config.KISSConfig`` built from :attr:`cfg`."""
-        from kiss_icp.config import KISSConfig
-        from kiss_icp.config.config import AdaptiveThresholdConfig, DataConfig, MappingConfig, RegistrationConfig
-
-        c = self.cfg
-        return KISSConfig(
-            data=DataConfig(max_range=c.max_range, min_range=c.min_range, deskew=c.deskew),
-            mapping=MappingConfig(
-                voxel_size=c.voxel_size if c.voxel_size is not None else c.max_range / 100.0,
-                max_points_per_voxel=c.max_points_per_voxel,
-            ),
-            registration=RegistrationConfig(
-                max_num_iterations=c.max_num_iterations,
-                convergence_criterion=c.convergence_criterion,
-                max_num_threads=c.max_num_threads,
-            ),
-            adaptive_threshold=AdaptiveThresholdConfig(
-                fixed_threshold=c.fixed_threshold,
-                initial_threshold=c.initial_threshold,
-                min_motion_th=c.min_motion_th,
-            ),
-        )
+        """The ``kiss_icp.config.KISSConfig`` built from :attr:`cfg` (:func:`kiss_icp_config`)."""
+        return kiss_icp_config(self.cfg)
 
     def _build(self):
         from kiss_icp.kiss_icp import KissICP
@@ -529,19 +557,7 @@ class KissICPEstimator(Estimator):
         return KissICP(self.kiss_config())
 
     def _register(self, points, timestamp, T_world_pred):
-        xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
-        if self.cfg.kitti_correction:
-            from kiss_icp.pybind import kiss_icp_pybind
-
-            xyz = np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(xyz)))
-        if self.cfg.deskew:
-            # per-point acquisition time in [0, 1] from the azimuth (a spinning sensor that
-            # starts and ends its sweep behind the vehicle, like KITTI's HDL-64E)
-            az = np.arctan2(xyz[:, 1], xyz[:, 0])
-            stamps = 0.5 - az / (2.0 * np.pi)
-        else:
-            stamps = np.zeros(0)
-        self._kiss.register_frame(xyz, stamps)
+        self._kiss.register_frame(*kiss_icp_frame(self.cfg, points))
         return np.asarray(self._kiss.last_pose, dtype=np.float64).copy()
 
     def _on_skip(self, T_world_pred, timestamp):

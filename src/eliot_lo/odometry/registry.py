@@ -9,6 +9,7 @@ method                what it is (options: the fields of its config class)
 ``gicp``              GICP, frame to frame (:class:`~eliot_lo.odometry.classic.ClassicConfig`)
 ``kiss_icp``          KISS-ICP (:class:`~eliot_lo.odometry.classic.KissICPConfig`)
 ``eliot_gicp``        ELiOT's motion as the initial guess of GICP (:class:`~eliot_lo.odometry.learned.EliotGicpConfig`)
+``eliot_kiss``        ELiOT's motion as the prediction of KISS-ICP (:class:`~eliot_lo.odometry.kiss_prior.EliotKissConfig`)
 ====================  ====================================================================
 
 :data:`METHOD_TABLE` (``{name: Method(config class, factory, learned)}``, as 3DETR's
@@ -30,6 +31,7 @@ from pydantic import BaseModel, ValidationError
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.classic import ClassicConfig, FrameToFrameICP, KissICPConfig, KissICPEstimator
+from eliot_lo.odometry.kiss_prior import EliotKissConfig, EliotKissEstimator
 from eliot_lo.odometry.learned import EliotConfig, EliotEstimator, EliotGicpConfig, EliotGicpEstimator
 
 __all__ = [
@@ -72,6 +74,7 @@ METHOD_TABLE: dict[str, Method] = {
     "gicp": Method(ClassicConfig, _frame_to_frame("gicp", "GICP"), False),
     "kiss_icp": Method(KissICPConfig, KissICPEstimator, False),
     "eliot_gicp": Method(EliotGicpConfig, EliotGicpEstimator, True),
+    "eliot_kiss": Method(EliotKissConfig, EliotKissEstimator, True),
 }
 METHODS = tuple(METHOD_TABLE)
 #: methods that need ``weights=``

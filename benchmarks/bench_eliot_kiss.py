@@ -1,0 +1,239 @@
+"""eliot_kiss against the classic rows, on held-out and hard simulated drives; and the
+per-frame diagnostics of its two-start rule.
+
+Simulates (once; kept in ``--data``) drives that no training preset uses, built with the
+helpers of ``bench_eliot_register.py`` where it has them:
+
+* ``07``, ``08``, ``09``, ``10``: the first ``--frames`` frames of the KITTI trajectories;
+* ``21``, ``22``: random drives, seeds 101 and 102;
+* ``31``: hard stops and sharp turns (seed 103, braking up to 8 m/s^2, 6 m/s^2 lateral);
+* ``43``: 07 with dropped scans (gaps of 1 to 3 frames at random); ``46``: ``31`` with
+  dropped scans;
+* ``52``, ``53``: every 2nd and every 3rd scan of the random drive ``21``;
+* ``61``: the random drive ``21`` seen by a VLP-16 (16 beams);
+* ``71``: a fast 10 Hz drive (up to 30 m/s, seed 104) at 5 Hz: every 2nd scan.
+
+``table`` mode runs ``gicp``, ``kiss_icp``, ``eliot``, ``eliot_gicp`` and ``eliot_kiss`` in
+one :func:`eliot_lo.odometry.benchmark.run_benchmark` (the code of ``eliot benchmark``)
+and prints / saves one table: t_rel % / r_rel deg/100 m per drive and Hz, plus the must-show
+check (eliot_kiss against the better of gicp and kiss_icp on each drive).
+
+``frames`` mode replays ``eliot_kiss`` on drives and writes one row per frame (JSON lines):
+the network's and the constant-velocity prediction, the KISS-ICP result from each start,
+each result's residual against the map, which start was kept, and each one's error against
+the ground-truth motion. Both starts are registered on every frame there, so the rule's
+threshold can be read off the rows.
+
+Example (the figures of ``benchmarks/results/2026-12-18-cpu2``)::
+
+    nice -n 15 python3 benchmarks/bench_eliot_kiss.py table --data /work/data/heldout_kiss \\
+        --threads 1 --json r.json --markdown r.md
+    nice -n 15 python3 benchmarks/bench_eliot_kiss.py frames --data /work/data/heldout_kiss \\
+        --sequences 43,31 --out frames.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_eliot_register import HELDOUT, _dropped, _hard_drive, ensure  # noqa: E402
+
+#: seq -> what it is; the specs of bench_eliot_register.ensure, and this script's own
+DRIVES = {
+    "07": HELDOUT["07"], "08": HELDOUT["08"], "09": HELDOUT["09"], "10": HELDOUT["10"],
+    "21": HELDOUT["21"], "22": HELDOUT["22"],
+    "31": "hard", "43": "07/drop", "46": "hard/drop",
+    "52": "random101/2", "53": "random101/3", "61": "random101/vlp16", "71": "fast/2",
+}  # fmt: skip
+METHODS = ("gicp", "kiss_icp", "eliot", "eliot_gicp", "eliot_kiss")
+#: the drive at 5 Hz: a random drive at 10 Hz with a top speed of 30 m/s (108 km/h)
+FAST = dict(seed=104, max_speed=30.0, max_accel=3.0)
+
+
+def _own(spec: str, frames: int):
+    """``(T_world_lidar, times, seed, sensor)`` of a drive that bench_eliot_register lacks."""
+    from eliot_lo.sim import load_trajectory
+    from eliot_lo.sim.trajectory import random_drive
+
+    if spec == "random101/vlp16":
+        T, t = load_trajectory("random", frames=range(frames), seed=101)
+        return T, t, 101, "vlp16"
+    if spec.startswith("random101/"):  # every STEP-th scan of the random drive 21
+        step = int(spec.split("/")[1])
+        T, t = load_trajectory("random", frames=range(0, step * frames, step), seed=101)
+        return T, t, 101, "hdl64"
+    if spec == "fast/2":
+        T, t = random_drive(2 * frames, **FAST)
+        return T[::2], t[::2], FAST["seed"], "hdl64"
+    raise ValueError(spec)
+
+
+def simulate(root: Path, seqs: list[str], frames: int) -> None:
+    """Simulate the drives ``seqs`` of :data:`DRIVES` that ``root`` does not hold yet."""
+    from eliot_lo.sim import simulate_sequence
+
+    for seq in seqs:
+        spec = DRIVES[seq]
+        if isinstance(spec, tuple) or spec in ("hard", "07/drop", "hard/drop"):
+            ensure(root, seq, spec, frames)
+            continue
+        velo = root / "sequences" / seq / "velodyne"
+        if velo.is_dir() and len(list(velo.glob("*.bin"))) >= 2:
+            continue
+        T, t, seed, sensor = _own(spec, frames)
+        print(f"[sim] {seq} ({spec}, {len(T)} frames)", file=sys.stderr)
+        simulate_sequence(root, seq, T, t, sensor=sensor, seed=seed, overwrite=True)
+
+
+def _motion_error(T_prev: np.ndarray, T: np.ndarray, G_prev: np.ndarray, G: np.ndarray) -> list[float]:
+    """``[m, deg]`` between the estimated motion ``inv(T_prev) @ T`` and the true one."""
+    from eliot_lo.core.geometry import inverse, rotation_angle
+
+    E = inverse(inverse(G_prev) @ G) @ (inverse(T_prev) @ T)
+    return [float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E)))]
+
+
+def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: int | None = None) -> list[dict]:
+    """One row per frame of ``eliot_kiss`` on ``seq``, both starts registered on every frame
+    after the first two (``EliotKissEstimator.diagnostics``); the run's poses are those of
+    the plain rule (diagnostics only adds the registrations and residuals it would skip)."""
+    from eliot_lo.core.geometry import inverse, rotation_angle
+    from eliot_lo.io.kitti import KittiSequence
+    from eliot_lo.odometry import make_estimator
+
+    ds = KittiSequence(root, seq)
+    gt = ds.gt_poses
+    est = make_estimator("eliot_kiss", weights=weights, **options)
+    est.diagnostics = True
+    rows = []
+    for k in range(len(ds) if max_frames is None else min(max_frames, len(ds))):
+        est.register_frame(ds[k], float(ds.timestamps[k]))
+        info = est.last_result
+        if k == 0 or info.get("T_net") is None:
+            continue
+        P, G = est.poses[-2], gt[k - 1]
+        row = {"seq": seq, "frame": k, "start": info["start"], "sigma": info["sigma"],
+               "step_m": float(np.linalg.norm((np.linalg.inv(G) @ gt[k])[:3, 3]))}  # fmt: skip
+        D = inverse(info["T_cv"]) @ info["T_net"]
+        row["pred_apart"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
+        row["err_pred_cv"] = _motion_error(P, info["T_cv"], G, gt[k])
+        row["err_pred_net"] = _motion_error(P, info["T_net"], G, gt[k])
+        if "R_cv" in info:
+            row["err_cv"] = _motion_error(P, info["R_cv"], G, gt[k])
+            row["err_net"] = _motion_error(P, info["R_net"], G, gt[k])
+            D = inverse(info["R_cv"]) @ info["R_net"]
+            row["result_apart"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
+            row["residual_cv"], row["residual_net"] = info["residual_cv"], info["residual_net"]
+        row["err_kept"] = _motion_error(P, est.poses[-1], G, gt[k])
+        rows.append(row)
+    return rows
+
+
+def summarise(rows: list[dict]) -> str:
+    """Per drive: the starts kept, and on the frames registered from two different minima,
+    how often the residual's choice is the one with the lower ground-truth error."""
+    out = ["| drive | frames | agree | both (cv / network credited) | network | constant_velocity | two minima: rule right / wrong | max kept error m |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for seq in dict.fromkeys(r["seq"] for r in rows):
+        rs = [r for r in rows if r["seq"] == seq]
+        n = {k: sum(r["start"] == k for r in rs) for k in ("agree", "both", "both_network", "network", "constant_velocity")}
+        two = [r for r in rs if r["start"] in ("network", "constant_velocity")]
+        right = sum((r["err_net"][0] <= r["err_cv"][0]) == (r["start"] == "network") for r in two)
+        worst = max(r["err_kept"][0] for r in rs)
+        out.append(f"| {seq} | {len(rs)} | {n['agree']} | {n['both']} / {n['both_network']} | {n['network']} | {n['constant_velocity']} "
+                   f"| {right} / {len(two) - right} | {worst:.3f} |")  # fmt: skip
+    return "\n".join(out) + "\n"
+
+
+#: the drives where eliot_kiss must beat both classic rows, not only match the better one
+STRICT = ("43", "61")
+
+
+def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: int | None):
+    """One :func:`run_benchmark` of :data:`METHODS` on ``seqs`` -> ``(report, markdown)``."""
+    from eliot_lo.cli._options import method_thread_options
+    from eliot_lo.odometry.benchmark import run_benchmark
+
+    options = {m: method_thread_options(m, threads, {}, override=True) for m in METHODS}
+    report = run_benchmark(root, seqs, list(METHODS), weights=weights, method_options=options,
+                           max_frames=max_frames, progress=False)  # fmt: skip
+    head = "| drive | " + " | ".join(METHODS) + " | eliot_kiss vs the better of gicp / kiss_icp |"
+    lines = [head, "|---|" + "---:|" * len(METHODS) + "---|"]
+    for s in seqs:
+        cells, r = [], {m: report.per_sequence[m][s] for m in METHODS}
+        for m in METHODS:
+            t, rr = r[m]["t_rel"], r[m]["r_rel"]
+            cells.append("-" if t is None or not np.isfinite(t) else f"{t:.2f} / {rr:.2f}")
+        lines.append(f"| {s} {DRIVES[s]} | " + " | ".join(cells) + f" | {_verdict(r, s)} |")
+    hz = [f"{report.summary[m]['hz']:.1f}" for m in METHODS]
+    lines.append("| Hz (all drives) | " + " | ".join(hz) + " | |")
+    return report, "\n".join(lines) + "\n"
+
+
+def _verdict(r: dict, seq: str) -> str:
+    """Whether eliot_kiss is within 5 % of the better classic row (t_rel and r_rel), and on
+    :data:`STRICT` drives strictly better than both."""
+    best_t = min(r["gicp"]["t_rel"], r["kiss_icp"]["t_rel"])
+    best_r = min(r["gicp"]["r_rel"], r["kiss_icp"]["r_rel"])
+    t, rr = r["eliot_kiss"]["t_rel"], r["eliot_kiss"]["r_rel"]
+    if seq in STRICT:
+        ok = t < best_t and rr < best_r
+        return f"{'better' if ok else 'NOT better'} ({t / best_t:.2f}x / {rr / best_r:.2f}x)"
+    ok = t <= 1.05 * best_t and rr <= 1.05 * best_r
+    return f"{'ok' if ok else 'MISS'} ({t / best_t:.2f}x / {rr / best_r:.2f}x)"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("mode", choices=["simulate", "table", "frames"])
+    ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root of the drives")
+    ap.add_argument("--sequences", default=",".join(DRIVES))
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--threads", type=int, default=1, help="torch and ray-casting threads")
+    ap.add_argument("--weights", type=Path, default=None, help="ELiOT weights (default: the shipped ones)")
+    ap.add_argument("--options", default="{}", help="frames mode: eliot_kiss settings as JSON")
+    ap.add_argument("--max-frames", type=int, default=None, help="the first N frames of each drive")
+    ap.add_argument("--out", type=Path, default=None, help="frames mode: the rows as JSON lines")
+    ap.add_argument("--json", type=Path, default=None, help="table mode: everything as JSON")
+    ap.add_argument("--markdown", type=Path, default=None, help="table mode: the table")
+    args = ap.parse_args()
+
+    from eliot_lo.sim.raycast import set_default_threads
+
+    set_default_threads(args.threads)
+    seqs = [s.strip() for s in args.sequences.split(",") if s.strip()]
+    simulate(args.data, seqs, args.frames)
+    if args.mode == "simulate":
+        return
+    import torch
+
+    from eliot_lo.odometry.learned import shipped_weights
+
+    torch.set_num_threads(args.threads)
+    weights = args.weights or shipped_weights()
+    if args.mode == "frames":
+        rows = []
+        for seq in seqs:
+            rows += frame_rows(args.data, seq, weights, json.loads(args.options), args.max_frames)
+            print(f"[frames] {seq}: {sum(r['seq'] == seq for r in rows)} rows", file=sys.stderr)
+        if args.out is not None:
+            args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        print(summarise(rows))
+        return
+    report, md = table(args.data, seqs, weights, args.threads, args.max_frames)
+    print(md)
+    if args.json is not None:
+        report.save_json(args.json)
+    if args.markdown is not None:
+        cmd = "python3 benchmarks/bench_eliot_kiss.py " + " ".join(sys.argv[1:])
+        args.markdown.write_text(f"Command: `{cmd}`\n\nt_rel % / r_rel deg/100 m per drive; Hz over all drives.\n\n{md}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,225 @@
+"""ELiOT's motion as the prediction of KISS-ICP's scan-to-map registration (``eliot_kiss``).
+
+KISS-ICP (Vizzo et al., "KISS-ICP: In Defense of Point-to-Point ICP", RA-L 2023) registers
+each scan against a local voxel map, point to point, with a robust kernel and a
+correspondence threshold that adapts to how wrong its motion prediction has been. That
+prediction is constant velocity, ``T_pred = T_{k-1} @ T_{k-2}_{k-1}``, wrong wherever the
+motion between scans changes: after a dropped scan, at a hard stop, in a sharp turn, at a
+low scan rate. ELiOT predicts ``T_{k-1}_k`` from the two scans alone (no motion model).
+
+:class:`EliotKissEstimator` runs KISS-ICP's own pipeline, through the ``kiss_icp``
+package's classes (``KissICP``: preprocessor, voxelization, ``VoxelHashMap``, adaptive
+threshold, ``Registration``; its deskew off by default, as the ``kiss_icp`` method), and
+chooses the start of each scan's registration by the rule below. Where it keeps the
+constant-velocity start, every number is the ``kiss_icp`` method's.
+
+The rule (settings of :class:`EliotKissConfig`):
+
+1. Prediction gate. The network's prediction ``T_net = T_world_ref @ T_ref_k`` (``ref``:
+   the last registered scan) and the constant-velocity one ``T_cv`` are compared:
+   ``D = inv(T_cv) @ T_net``. Within ``agree_translation`` (m) and ``agree_rotation``
+   (deg), one registration from ``T_cv``: KISS-ICP itself.
+2. Otherwise both starts are registered against the same map, threshold and kernel.
+   Results within :data:`SAME_MINIMUM` of each other are one minimum: the
+   constant-velocity start's is kept (KISS-ICP's own).
+3. Two minima: each result is scored by its residual against the map (:meth:`residual`:
+   the mean over the registered source points of ``min(d, tau)^2``, ``d`` the distance to
+   the nearest map point, ``tau`` KISS-ICP's correspondence distance of this scan, 3
+   sigma). The network's is kept unless the constant-velocity result's residual is lower
+   by more than ``switch_margin`` (a fraction).
+
+The adaptive threshold is updated with the deviation of the kept result from the start it
+came from (so a start that was right does not widen the threshold of the next scans).
+``start: constant_velocity`` turns the network off as a start (KISS-ICP, for
+comparisons), ``start: network`` always registers from the network's prediction alone.
+
+The settings' values and the per-frame evidence behind them come from
+``benchmarks/bench_eliot_kiss.py`` (its ``frames`` mode registers both starts on every
+frame and writes predictions, results, residuals and ground-truth errors).
+
+Input contract: what ``kiss_icp`` refuses (:func:`~eliot_lo.odometry.base.as_scan`, at
+least 10 points) and what ``eliot`` refuses (a scan its range crop empties), with the same
+messages; missing weights or weights of another model contract: :class:`EliotError` when
+the estimator is built, before the first frame.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from eliot_lo.core.geometry import inverse, rotation_angle, transform_points
+from eliot_lo.odometry.base import Estimator
+from eliot_lo.odometry.classic import KissICPConfig, kiss_icp_config, kiss_icp_frame, require_kiss_icp
+from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
+
+__all__ = ["EliotKissConfig", "EliotKissEstimator", "SAME_MINIMUM"]
+
+#: two registration results closer than this (m, deg) are one minimum: they differ only
+#: by where the iterations stopped
+SAME_MINIMUM = (0.05, 0.5)
+
+
+class EliotKissConfig(EliotConfig):
+    """ELiOT settings, KISS-ICP's (:class:`KissICPConfig`) and the start rule's."""
+
+    kiss: KissICPConfig = Field(default_factory=KissICPConfig)
+    start: Literal["rule", "network", "constant_velocity"] = Field(
+        "rule",
+        description="'rule': the two-start rule of the module docstring; 'network': always the "
+        "network's prediction; 'constant_velocity': KISS-ICP's own (the network unused)",
+    )
+    agree_translation: float = Field(
+        0.1, ge=0, description="m; predictions closer than this and agree_rotation: one start (KISS-ICP's)"
+    )
+    agree_rotation: float = Field(0.5, ge=0, description="deg; see agree_translation")
+    switch_margin: float = Field(
+        0.1, ge=0, lt=1,
+        description="where the two starts reach different minima, the constant-velocity result "
+        "replaces the network's only when its residual is lower by more than this fraction",
+    )
+
+
+def _apart(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of ``inv(A) @ B``."""
+    D = inverse(A) @ B
+    return float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))
+
+
+def _within(A: np.ndarray, B: np.ndarray, t_max: float, r_max: float) -> bool:
+    t, r = _apart(A, B)
+    return t < t_max and r < r_max
+
+
+class EliotKissEstimator(Estimator):
+    """KISS-ICP whose registration starts where the rule of the module docstring says."""
+
+    name = "eliot_kiss"
+    batched = True  # the network's motions of one call in one batch (EliotPredictor.motions)
+
+    #: compute both results' residuals on every frame registered from two starts, not only
+    #: where they reach two minima (for the benchmark's per-frame diagnostics)
+    diagnostics: bool = False
+
+    def __init__(self, cfg: EliotKissConfig):
+        super().__init__()
+        require_kiss_icp(self.name)
+        self.cfg = cfg
+        self.net = EliotPredictor(cfg)  # weights refused here, before the first frame
+        self._kiss = self._build()
+        self._T_world_ref: np.ndarray | None = None
+        self.last_result: dict[str, Any] = {}
+
+    def _build(self):
+        from kiss_icp.kiss_icp import KissICP
+
+        return KissICP(kiss_icp_config(self.cfg.kiss))
+
+    @property
+    def batch_size(self) -> int:
+        return self.cfg.batch_size
+
+    # ------------------------------------------------------------------ estimator hooks
+
+    def _prepare(self, scan):
+        return scan, self.net.prepare(scan)  # the network's crop refuses what eliot refuses
+
+    def _batch(self, prepared):
+        motions = self.net.motions([p for _, p in prepared])  # T_ref_k; None for the first
+        return [(scan, T) for (scan, _), T in zip(prepared, motions)]
+
+    def _register(self, item, timestamp, T_world_pred):
+        scan, T_ref_k = item
+        kiss = self._kiss
+        xyz, stamps = kiss_icp_frame(self.cfg.kiss, scan)
+        frame = kiss.preprocessor.preprocess(xyz, stamps, kiss.last_delta)
+        source, frame_downsample = kiss.voxelize(frame)
+        sigma = float(kiss.adaptive_threshold.get_threshold())
+        T_cv = kiss.last_pose @ kiss.last_delta  # KISS-ICP's prediction (= T_world_pred)
+        T_net = None if T_ref_k is None or self._T_world_ref is None else self._T_world_ref @ T_ref_k
+        T_new, T_start, info = self._choose(source, sigma, T_cv, T_net)
+        # the update step of KissICP.register_frame, its own arithmetic (np.linalg.inv)
+        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_start) @ T_new)
+        kiss.local_map.update(frame_downsample, T_new)
+        kiss.last_delta = np.linalg.inv(kiss.last_pose) @ T_new
+        kiss.last_pose = T_new
+        self._T_world_ref = T_new.copy()
+        self.last_result = dict(info, sigma=sigma, T_cv=T_cv, T_net=T_net)
+        return T_new
+
+    def _on_skip(self, T_world_pred, timestamp):
+        if self._poses:  # KISS-ICP's model carries the pose forward; the map and reference stay
+            self._kiss.last_pose = T_world_pred.copy()
+
+    def _reset(self):
+        self._kiss = self._build()
+        self.net.reset()
+        self._T_world_ref = None
+        self.last_result = {}
+
+    def config(self) -> dict[str, Any]:
+        out = {"method": self.name, **self.net.config()}
+        out["kiss"] = self.cfg.kiss.model_dump()
+        for key in ("start", "agree_translation", "agree_rotation", "switch_margin"):
+            out[key] = getattr(self.cfg, key)
+        return out
+
+    # ------------------------------------------------------------------ the rule
+
+    def _align(self, source: np.ndarray, T_start: np.ndarray, sigma: float) -> np.ndarray:
+        kiss = self._kiss
+        return np.asarray(
+            kiss.registration.align_points_to_map(
+                points=source, voxel_map=kiss.local_map, initial_guess=T_start,
+                max_correspondance_distance=3.0 * sigma, kernel=sigma,
+            ),
+            dtype=np.float64,
+        )
+
+    def _choose(self, source, sigma, T_cv, T_net) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """``(T_world_k, the start it came from, info)`` by the rule of the module docstring."""
+        cfg = self.cfg
+        if T_net is None or cfg.start == "constant_velocity" or self._kiss.local_map.empty():
+            return self._align(source, T_cv, sigma), T_cv, {"start": "constant_velocity"}
+        if cfg.start == "network":
+            return self._align(source, T_net, sigma), T_net, {"start": "network"}
+        if _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation) and not self.diagnostics:
+            return self._align(source, T_cv, sigma), T_cv, {"start": "agree"}
+        R_cv, R_net = self._align(source, T_cv, sigma), self._align(source, T_net, sigma)
+        info: dict[str, Any] = {"R_cv": R_cv, "R_net": R_net}
+        agree = _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation)
+        same = _within(R_cv, R_net, *SAME_MINIMUM)
+        if self.diagnostics or not same:
+            info["residual_cv"], info["residual_net"] = self.residuals(source, [R_cv, R_net], 3.0 * sigma)
+        if agree:  # only in diagnostics: the gate would have kept KISS-ICP's single start
+            return R_cv, T_cv, dict(info, start="agree")
+        if same:  # one minimum: credit the prediction that was closer to it
+            closer_net = self._model_error(T_net, R_net) < self._model_error(T_cv, R_cv)
+            return (R_net, T_net, dict(info, start="both_network")) if closer_net else (
+                R_cv, T_cv, dict(info, start="both"))
+        if info["residual_cv"] < (1.0 - cfg.switch_margin) * info["residual_net"]:
+            return R_cv, T_cv, dict(info, start="constant_velocity")
+        return R_net, T_net, dict(info, start="network")
+
+    def _model_error(self, T_start: np.ndarray, T: np.ndarray) -> float:
+        """KISS-ICP's measure of a prediction's error (its adaptive threshold's): the
+        displacement, in m, of a point at ``max_range`` by ``inv(T_start) @ T``."""
+        t, r = _apart(T_start, T)
+        return t + 2.0 * self.cfg.kiss.max_range * float(np.sin(np.radians(r) / 2.0))
+
+    def residuals(self, source: np.ndarray, poses: list[np.ndarray], tau: float) -> list[float]:
+        """How well each ``T_world_k`` of ``poses`` aligns the voxelized scan ``source`` with
+        the map (before this scan is added): the mean over the source points of
+        ``min(d, tau)^2``, ``d`` the distance to the nearest map point (a trimmed chamfer
+        distance: a point counts at most ``tau^2``, so overlap and accuracy weigh on one
+        scale)."""
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(np.asarray(self._kiss.local_map.point_cloud(), dtype=np.float64))
+        out = []
+        for T in poses:
+            d, _ = tree.query(transform_points(T, source), k=1, distance_upper_bound=tau)
+            out.append(float(np.mean(np.minimum(d, tau) ** 2)))
+        return out

@@ -1,0 +1,185 @@
+"""eliot_kiss: KISS-ICP whose registration starts from ELiOT's motion where the
+constant-velocity prediction disagrees; its start rule, input contract and settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from eliot_lo.core.geometry import axis_angle_to_matrix, inverse, make_se3, rotation_angle
+from eliot_lo.errors import EliotError
+from eliot_lo.odometry import make_estimator
+
+from _helpers_odometry import tiny_weights
+from _helpers_street import street_drive
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return street_drive(8)
+
+
+def _pose_err(A, B):
+    E = inverse(A) @ B
+    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E)))
+
+
+def _network_says(est, poses, frames, offset=np.eye(4)):
+    """Make the estimator's network predict the true motion between the registered frames
+    ``frames`` (times ``offset``), keeping its reference features in step."""
+    real = est.net.motions
+    chain = iter(zip(frames[:-1], frames[1:]))
+
+    def motions(prepared):
+        out = []
+        for T in real(prepared):
+            if T is not None:
+                a, b = next(chain)
+                T = inverse(poses[a]) @ poses[b] @ offset
+            out.append(T)
+        return out
+
+    est.net.motions = motions
+
+
+def _run(est, scans, frames):
+    for k in frames:
+        est.register_frame(scans[k], 0.1 * k)
+    return est.poses
+
+
+def test_the_network_start_is_kept_where_constant_velocity_is_wrong(drive, weights):
+    """Two scans dropped after frame 3: constant velocity predicts 0.8 m, the car moved 2.4 m;
+    the network (here: the true motion) is kept for that frame, and the pose is right."""
+    poses, scans = drive
+    frames = [0, 1, 2, 3, 6, 7]
+    est = make_estimator("eliot_kiss", weights=weights)
+    _network_says(est, poses, frames)
+    starts = []
+    for k in frames:
+        est.register_frame(scans[k], 0.1 * k)
+        starts.append(est.last_result["start"])
+    assert starts[4] in ("network", "both_network"), starts
+    for T, k in zip(est.poses, frames):
+        t_err, r_err = _pose_err(T, poses[k])
+        assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
+    D = inverse(est.last_result["T_cv"]) @ est.last_result["T_net"]  # the frame after the gap
+    assert np.linalg.norm(D[:3, 3]) > 1.0  # constant velocity now repeats the 2.4 m gap
+
+
+def test_the_constant_velocity_start_is_kept_where_the_network_is_wrong(drive, weights):
+    """A network 2.5 m / 25 deg off on every pair: its start lands in another minimum (or
+    the same one, credited to constant velocity); the trajectory stays right."""
+    poses, scans = drive
+    frames = list(range(6))
+    est = make_estimator("eliot_kiss", weights=weights)
+    off = make_se3(axis_angle_to_matrix([0.0, 0.0, np.radians(25.0)]), [2.5, 0.0, 0.0])
+    _network_says(est, poses, frames, off)
+    starts = []
+    for k in frames:
+        est.register_frame(scans[k], 0.1 * k)
+        starts.append(est.last_result["start"])
+    assert all(s in ("constant_velocity", "both") for s in starts[2:]), starts
+    for T, k in zip(est.poses, frames):
+        t_err, r_err = _pose_err(T, poses[k])
+        assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
+
+
+def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
+    """A constant-velocity drive and a network that agrees: one start, KISS-ICP's own poses
+    to the last bit; start='constant_velocity' is KISS-ICP on every frame."""
+    poses, scans = drive
+    frames = list(range(6))
+    kiss = _run(make_estimator("kiss_icp"), scans, frames)
+    cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity"), scans, frames)
+    np.testing.assert_array_equal(np.stack(cv), np.stack(kiss))
+    est = make_estimator("eliot_kiss", weights=weights)
+    _network_says(est, kiss, frames)  # the network predicts KISS-ICP's motions
+    starts = []
+    for k in frames:
+        est.register_frame(scans[k], 0.1 * k)
+        starts.append(est.last_result["start"])
+    assert starts[2:] == ["agree"] * 4, starts
+    assert est.last_result.get("R_net") is None  # a single registration
+
+
+def test_batched_equals_sequential(drive, weights):
+    _, scans = drive
+    frames = [scans[0], scans[1], None, scans[3], scans[4]]  # frame 2 unreadable
+    seq = make_estimator("eliot_kiss", weights=weights)
+    ref = [seq.skip_frame() if f is None else seq.register_frame(f) for f in frames]
+    bat = make_estimator("eliot_kiss", weights=weights, batch_size=4)
+    got = [o.pose for o in bat.register_many(frames[:2]) + bat.register_many(frames[2:])]
+    np.testing.assert_allclose(np.stack(got), np.stack(ref), atol=1e-6)
+    assert bat.skipped == [False, False, True, False, False]
+
+
+def _refusal(est, points):
+    with pytest.raises(EliotError) as info:
+        est.register_frame(points)
+    return str(info.value)
+
+
+def test_refuses_what_kiss_icp_and_eliot_refuse_with_their_messages(drive, weights, tmp_path):
+    _, scans = drive
+    bad = {
+        "shape": np.zeros((10, 5), np.float32),
+        "text": np.array([["a"] * 4] * 20),
+        "no valid points": np.full((50, 4), np.nan, np.float32),
+        "nine points": scans[0][:9],
+        "absurd": np.vstack([scans[0], [[2e4, 0, 0, 0]]]).astype(np.float32),
+    }
+    kiss = make_estimator("kiss_icp")
+    ours = make_estimator("eliot_kiss", weights=weights)
+    for what, pts in bad.items():
+        assert _refusal(ours, pts) == _refusal(kiss, pts), what
+    cropped = tiny_weights(tmp_path / "crop.safetensors", input={"max_range": 100.0})
+    far = scans[0].copy()
+    far[:, 0] += 500.0  # a plausible scan, every point beyond the network's range crop
+    eliot_says = _refusal(make_estimator("eliot", weights=cropped), far)
+    assert "range crop" in eliot_says
+    assert _refusal(make_estimator("eliot_kiss", weights=cropped), far) == eliot_says
+    assert len(ours) == 0  # nothing recorded
+    out = make_estimator("eliot_kiss", weights=cropped).register_many([scans[0], far, scans[2]])
+    assert [o.status for o in out] == ["ok", "skipped", "ok"]
+
+
+def test_weights_are_refused_before_the_first_frame(tmp_path, weights):
+    from eliot_lo.model import build_model
+    from eliot_lo.model.config import load_model_config
+    from eliot_lo.model.serialization import save_weights
+
+    with pytest.raises(EliotError, match="weights not found"):
+        make_estimator("eliot_kiss", weights=tmp_path / "none.safetensors")
+    with pytest.raises(EliotError, match="weights"):
+        make_estimator("eliot_kiss")
+    other = save_weights(build_model(load_model_config("tiny")), load_model_config("tiny", head={"pn": [64, 64, 256]}),
+                         tmp_path / "other.safetensors")  # fmt: skip
+    with pytest.raises(EliotError) as eliot:
+        make_estimator("eliot", weights=other)
+    with pytest.raises(EliotError) as ours:
+        make_estimator("eliot_kiss", weights=other)
+    assert str(ours.value) == str(eliot.value) and "do not match" in str(ours.value)
+
+
+def test_config_round_trip(tmp_path, weights):
+    from eliot_lo.odometry.kiss_prior import EliotKissConfig
+    from eliot_lo.odometry.registry import load_method_options
+
+    cfg = EliotKissConfig(weights=weights, kiss={"voxel_size": 0.5}, agree_translation=0.2, switch_margin=0.2)
+    assert EliotKissConfig(**cfg.model_dump()) == cfg
+    assert EliotKissConfig.model_validate_json(cfg.model_dump_json()) == cfg
+    (tmp_path / "m.yaml").write_text(f"weights: {weights}\nkiss:\n  voxel_size: 0.5\nstart: network\n")
+    est = make_estimator("eliot_kiss", **load_method_options(tmp_path / "m.yaml"))
+    c = est.config()
+    assert c["method"] == "eliot_kiss" and c["kiss"]["voxel_size"] == 0.5 and c["start"] == "network"
+    assert c["agree_translation"] == 0.1 and c["switch_margin"] == 0.1 and c["num_points_resolved"] == 2048
+    for bad, field in [({"switch_margin": 1.0}, "switch_margin"), ({"kiss": {"voxels": 1}}, "voxels"),
+                       ({"start": "both"}, "start"), ({"agree_rotation": -1}, "agree_rotation")]:  # fmt: skip
+        with pytest.raises(EliotError, match=field):
+            make_estimator("eliot_kiss", weights=weights, **bad)
