@@ -117,6 +117,12 @@ def test_batched_equals_sequential(drive, weights):
     got = [o.pose for o in bat.register_many(frames[:2]) + bat.register_many(frames[2:])]
     np.testing.assert_allclose(np.stack(got), np.stack(ref), atol=1e-6)
     assert bat.skipped == [False, False, True, False, False]
+    inline = make_estimator("eliot_kiss", weights=weights, overlap=False)  # the network on this thread
+    alone = [inline.skip_frame() if f is None else inline.register_frame(f) for f in frames]
+    np.testing.assert_array_equal(np.stack(alone), np.stack(ref))
+    seq.reset()  # after a reset: the same run again
+    np.testing.assert_array_equal(np.stack([seq.skip_frame() if f is None else seq.register_frame(f) for f in frames]),
+                                  np.stack(ref))  # fmt: skip
 
 
 def _refusal(est, points):
@@ -183,3 +189,11 @@ def test_config_round_trip(tmp_path, weights):
                        ({"start": "both"}, "start"), ({"agree_rotation": -1}, "agree_rotation")]:  # fmt: skip
         with pytest.raises(EliotError, match=field):
             make_estimator("eliot_kiss", weights=weights, **bad)
+
+
+def test_every_command_gives_both_parts_their_threads():
+    from eliot_lo.cli._options import method_thread_options
+
+    assert method_thread_options("eliot_kiss", 2, {}, override=True) == {"num_threads": 2, "kiss": {"max_num_threads": 2}}
+    kept = method_thread_options("eliot_kiss", 2, {"kiss": {"max_num_threads": 1}}, override=False)
+    assert kept == {"num_threads": 2, "kiss": {"max_num_threads": 1}}

@@ -21,7 +21,7 @@ def benchmark(
     methods: Annotated[
         str, typer.Option("--methods", "-m", help="Comma-separated: eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp, eliot_gicp, eliot_kiss.")
     ] = "icp_pt2pt,icp_pt2pl,gicp,kiss_icp",
-    weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights for eliot / eliot_gicp.")] = None,
+    weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights for eliot / eliot_gicp / eliot_kiss.")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table and all numbers as JSON here.")] = None,
     markdown: Annotated[Path | None, typer.Option("--markdown", help="Write the table as Markdown here.")] = None,
     max_frames: Annotated[int | None, typer.Option("--max-frames", help="Only the first N frames of each sequence.")] = None,

@@ -4,7 +4,7 @@
    drive when the KITTI ground truth is not next to the checkout), frames ``--frames A:B``
    of it (the same meaning as in ``eliot simulate``);
 2. run every selected odometry method over it, frame by frame, with the same pipeline as
-   ``eliot odometry``, plus ELiOT (``eliot``, ``eliot_gicp``) with ``--weights`` or the
+   ``eliot odometry``, plus ELiOT (``eliot``, ``eliot_gicp``, ``eliot_kiss``) with ``--weights`` or the
    weights shipped with the package, unless ``--no-learned``;
 3. score each with the KITTI devkit metric and print the paper's Table II layout.
 
@@ -36,13 +36,13 @@ def demo(
     methods: Annotated[str, typer.Option(help="Comma-separated odometry methods.")] = DEFAULT_METHODS,
     weights: Annotated[
         Path | None,
-        typer.Option(help="ELiOT weights (.safetensors) for 'eliot' and 'eliot_gicp' (default: the shipped CPU demo weights)."),
+        typer.Option(help="ELiOT weights (.safetensors) for 'eliot', 'eliot_gicp' and 'eliot_kiss' (default: the shipped CPU demo weights)."),
     ] = None,
     learned: Annotated[
         bool | None,
         typer.Option(
             "--learned/--no-learned",
-            help="Also run 'eliot' and 'eliot_gicp' (default: yes when --weights is given or weights are shipped).",
+            help="Also run 'eliot', 'eliot_gicp' and 'eliot_kiss' (default: yes when --weights is given or weights are shipped).",
         ),
     ] = None,
     azimuth_bins: Annotated[int, typer.Option(min=64, help="Azimuth steps per revolution of the simulated 64-beam LiDAR.")] = 1024,

@@ -21,11 +21,11 @@ from eliot_lo.cli._options import FRAMES_HELP, THREADS_HELP
 def odometry(
     data: Annotated[Path, typer.Argument(help="KITTI root, sequence folder, scan folder, .bag or ROS 2 bag folder.")],
     method: Annotated[
-        str, typer.Option("--method", "-m", help="eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp or eliot_gicp.")
+        str, typer.Option("--method", "-m", help="eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp, eliot_gicp or eliot_kiss.")
     ] = "gicp",
     out: Annotated[Path, typer.Option("--out", "-o", help="Results folder (created; replaced with --overwrite).")] = Path("results"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a non-empty results folder.")] = False,
-    weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights (.safetensors) for eliot / eliot_gicp (default: the shipped ones).")] = None,
+    weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights (.safetensors) for eliot / eliot_gicp / eliot_kiss (default: the shipped ones).")] = None,
     sequence: Annotated[str | None, typer.Option("--sequence", "-s", help="Sequence id of a KITTI root, e.g. 07.")] = None,
     topic: Annotated[str | None, typer.Option("--topic", "-t", help="PointCloud2 topic of a bag (default: the only one).")] = None,
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML/JSON file with the method's settings.")] = None,

@@ -3,7 +3,7 @@
 * :class:`~eliot_lo.odometry.base.Estimator`: ``register_frame(points, timestamp=None) ->
   T_world_lidar``, ``poses``, ``reset()``, ``name``.
 * :func:`make_estimator`: ``eliot``, ``icp_pt2pt``, ``icp_pt2pl``, ``gicp``, ``kiss_icp``,
-  ``eliot_gicp``.
+  ``eliot_gicp``, ``eliot_kiss``.
 * :class:`~eliot_lo.odometry.pipeline.OdometryPipeline`: any dataset, any estimator, one
   results folder.
 * :func:`~eliot_lo.odometry.benchmark.run_benchmark`: every method on the same sequences

@@ -13,25 +13,28 @@ threshold, ``Registration``; its deskew off by default, as the ``kiss_icp`` meth
 chooses the start of each scan's registration by the rule below. Where it keeps the
 constant-velocity start, every number is the ``kiss_icp`` method's.
 
-The rule (settings of :class:`EliotKissConfig`):
+The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says which case):
 
-1. Prediction gate. The network's prediction ``T_net = T_world_ref @ T_ref_k`` (``ref``:
-   the last registered scan) and the constant-velocity one ``T_cv`` are compared:
-   ``D = inv(T_cv) @ T_net``. Within ``agree_translation`` (m) and ``agree_rotation``
-   (deg), one registration from ``T_cv``: KISS-ICP itself.
+1. ``agree``. The network's prediction ``T_net = T_world_ref @ T_ref_k`` (``ref``: the last
+   registered scan) and the constant-velocity one ``T_cv`` differ by ``inv(T_cv) @ T_net``.
+   Within ``agree_translation`` (m) and ``agree_rotation`` (deg): one registration, from
+   ``T_cv``: KISS-ICP itself, to the last bit.
 2. Otherwise both starts are registered against the same map, threshold and kernel.
-   Results within :data:`SAME_MINIMUM` of each other are one minimum: the
-   constant-velocity start's is kept (KISS-ICP's own).
-3. Two minima: each result is scored by its residual against the map (:meth:`residual`:
-   the mean over the registered source points of ``min(d, tau)^2``, ``d`` the distance to
-   the nearest map point, ``tau`` KISS-ICP's correspondence distance of this scan, 3
-   sigma). The network's is kept unless the constant-velocity result's residual is lower
-   by more than ``switch_margin`` (a fraction).
+   ``both`` / ``both_network``: results within :data:`SAME_MINIMUM` of each other are one
+   minimum; the result kept is the one from the start that was closer to it, in KISS-ICP's
+   own error measure (:meth:`EliotKissEstimator.model_error`).
+3. ``network`` / ``constant_velocity``: two minima. Each result is scored by its residual
+   against the map (:meth:`EliotKissEstimator.residuals`: the mean over the registered source
+   points of ``min(d, tau)^2``, ``d`` the distance to the nearest map point, ``tau`` this
+   scan's correspondence distance, 3 sigma). The network's is kept unless the
+   constant-velocity result's residual is lower by more than ``switch_margin``.
 
-The adaptive threshold is updated with the deviation of the kept result from the start it
-came from (so a start that was right does not widen the threshold of the next scans).
-``start: constant_velocity`` turns the network off as a start (KISS-ICP, for
-comparisons), ``start: network`` always registers from the network's prediction alone.
+The adaptive threshold is then updated with the deviation of the kept result from the start
+it came from. That is where the network's value lies for KISS-ICP: with constant velocity
+alone, every miss (a dropped scan, a stop) widens the threshold and the kernel of all later
+registrations, which makes them less precise; a start that was right does not.
+``start: constant_velocity`` leaves the network out (KISS-ICP, for comparisons);
+``start: network`` always registers from the network's prediction alone.
 
 The settings' values and the per-frame evidence behind them come from
 ``benchmarks/bench_eliot_kiss.py`` (its ``frames`` mode registers both starts on every
@@ -68,8 +71,8 @@ class EliotKissConfig(EliotConfig):
     kiss: KissICPConfig = Field(default_factory=KissICPConfig)
     start: Literal["rule", "network", "constant_velocity"] = Field(
         "rule",
-        description="'rule': the two-start rule of the module docstring; 'network': always the "
-        "network's prediction; 'constant_velocity': KISS-ICP's own (the network unused)",
+        description="'rule': the two-start rule of the module docstring; 'network': always from the "
+        "network's prediction; 'constant_velocity': KISS-ICP's own prediction (the network unused)",
     )
     agree_translation: float = Field(
         0.1, ge=0, description="m; predictions closer than this and agree_rotation: one start (KISS-ICP's)"
@@ -79,6 +82,11 @@ class EliotKissConfig(EliotConfig):
         0.1, ge=0, lt=1,
         description="where the two starts reach different minima, the constant-velocity result "
         "replaces the network's only when its residual is lower by more than this fraction",
+    )
+    overlap: bool = Field(
+        True,
+        description="run the network on a second thread while KISS-ICP registers from the "
+        "constant-velocity start (the same poses either way; faster where a second core is free)",
     )
 
 
@@ -111,6 +119,8 @@ class EliotKissEstimator(Estimator):
         self._kiss = self._build()
         self._T_world_ref: np.ndarray | None = None
         self.last_result: dict[str, Any] = {}
+        self._worker = None  # the network's thread (overlap)
+        self._pending = None  # its last call
 
     def _build(self):
         from kiss_icp.kiss_icp import KissICP
@@ -127,19 +137,33 @@ class EliotKissEstimator(Estimator):
         return scan, self.net.prepare(scan)  # the network's crop refuses what eliot refuses
 
     def _batch(self, prepared):
-        motions = self.net.motions([p for _, p in prepared])  # T_ref_k; None for the first
-        return [(scan, T) for (scan, _), T in zip(prepared, motions)]
+        """One network call for the frames (T_ref_k each; None for the very first scan): on
+        the worker thread with ``overlap`` (each frame's :meth:`_register` waits for it after
+        its constant-velocity registration), else here."""
+        inputs = [p for _, p in prepared]
+        if self.cfg.overlap:
+            if self._worker is None:
+                from concurrent.futures import ThreadPoolExecutor
+
+                self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="eliot_kiss-network")
+            motions = self._pending = self._worker.submit(self.net.motions, inputs)
+        else:
+            motions = self.net.motions(inputs)
+        return [(scan, motions, i) for i, (scan, _) in enumerate(prepared)]
 
     def _register(self, item, timestamp, T_world_pred):
-        scan, T_ref_k = item
+        scan, motions, i = item
         kiss = self._kiss
         xyz, stamps = kiss_icp_frame(self.cfg.kiss, scan)
         frame = kiss.preprocessor.preprocess(xyz, stamps, kiss.last_delta)
         source, frame_downsample = kiss.voxelize(frame)
         sigma = float(kiss.adaptive_threshold.get_threshold())
         T_cv = kiss.last_pose @ kiss.last_delta  # KISS-ICP's prediction (= T_world_pred)
+        # every case but start='network' registers from T_cv: done while the network runs
+        R_cv = None if self.cfg.start == "network" else self._align(source, T_cv, sigma)
+        T_ref_k = (motions.result() if hasattr(motions, "result") else motions)[i]
         T_net = None if T_ref_k is None or self._T_world_ref is None else self._T_world_ref @ T_ref_k
-        T_new, T_start, info = self._choose(source, sigma, T_cv, T_net)
+        T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
         # the update step of KissICP.register_frame, its own arithmetic (np.linalg.inv)
         kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_start) @ T_new)
         kiss.local_map.update(frame_downsample, T_new)
@@ -154,6 +178,9 @@ class EliotKissEstimator(Estimator):
             self._kiss.last_pose = T_world_pred.copy()
 
     def _reset(self):
+        if self._pending is not None:  # a network call still running holds the reference
+            self._pending.exception()
+            self._pending = None
         self._kiss = self._build()
         self.net.reset()
         self._T_world_ref = None
@@ -162,7 +189,7 @@ class EliotKissEstimator(Estimator):
     def config(self) -> dict[str, Any]:
         out = {"method": self.name, **self.net.config()}
         out["kiss"] = self.cfg.kiss.model_dump()
-        for key in ("start", "agree_translation", "agree_rotation", "switch_margin"):
+        for key in ("start", "agree_translation", "agree_rotation", "switch_margin", "overlap"):
             out[key] = getattr(self.cfg, key)
         return out
 
@@ -178,16 +205,19 @@ class EliotKissEstimator(Estimator):
             dtype=np.float64,
         )
 
-    def _choose(self, source, sigma, T_cv, T_net) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-        """``(T_world_k, the start it came from, info)`` by the rule of the module docstring."""
+    def _choose(self, source, sigma, T_cv, R_cv, T_net) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """``(T_world_k, the start it came from, info)`` by the rule of the module docstring;
+        ``R_cv``: the registration from ``T_cv`` (None with ``start='network'``)."""
         cfg = self.cfg
-        if T_net is None or cfg.start == "constant_velocity" or self._kiss.local_map.empty():
-            return self._align(source, T_cv, sigma), T_cv, {"start": "constant_velocity"}
-        if cfg.start == "network":
+        if cfg.start == "network" and T_net is not None:
             return self._align(source, T_net, sigma), T_net, {"start": "network"}
+        if R_cv is None:  # start='network' on the first scans: nothing to predict from yet
+            R_cv = self._align(source, T_cv, sigma)
+        if T_net is None or cfg.start == "constant_velocity" or self._kiss.local_map.empty():
+            return R_cv, T_cv, {"start": "constant_velocity"}
         if _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation) and not self.diagnostics:
-            return self._align(source, T_cv, sigma), T_cv, {"start": "agree"}
-        R_cv, R_net = self._align(source, T_cv, sigma), self._align(source, T_net, sigma)
+            return R_cv, T_cv, {"start": "agree"}
+        R_net = self._align(source, T_net, sigma)
         info: dict[str, Any] = {"R_cv": R_cv, "R_net": R_net}
         agree = _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation)
         same = _within(R_cv, R_net, *SAME_MINIMUM)
@@ -196,14 +226,14 @@ class EliotKissEstimator(Estimator):
         if agree:  # only in diagnostics: the gate would have kept KISS-ICP's single start
             return R_cv, T_cv, dict(info, start="agree")
         if same:  # one minimum: credit the prediction that was closer to it
-            closer_net = self._model_error(T_net, R_net) < self._model_error(T_cv, R_cv)
+            closer_net = self.model_error(T_net, R_net) < self.model_error(T_cv, R_cv)
             return (R_net, T_net, dict(info, start="both_network")) if closer_net else (
                 R_cv, T_cv, dict(info, start="both"))
         if info["residual_cv"] < (1.0 - cfg.switch_margin) * info["residual_net"]:
             return R_cv, T_cv, dict(info, start="constant_velocity")
         return R_net, T_net, dict(info, start="network")
 
-    def _model_error(self, T_start: np.ndarray, T: np.ndarray) -> float:
+    def model_error(self, T_start: np.ndarray, T: np.ndarray) -> float:
         """KISS-ICP's measure of a prediction's error (its adaptive threshold's): the
         displacement, in m, of a point at ``max_range`` by ``inv(T_start) @ T``."""
         t, r = _apart(T_start, T)
