@@ -15,8 +15,12 @@ helpers of ``bench_eliot_register.py`` where it has them:
 
 ``table`` mode runs ``gicp``, ``kiss_icp``, ``eliot``, ``eliot_gicp`` and ``eliot_kiss`` in
 one :func:`eliot_lo.odometry.benchmark.run_benchmark` (the code of ``eliot benchmark``)
-and prints / saves one table: t_rel % / r_rel deg/100 m per drive and Hz, plus the must-show
-check (eliot_kiss against the better of gicp and kiss_icp on each drive).
+and prints / saves one table: t_rel % / r_rel deg/100 m per drive and Hz, and eliot_kiss
+against the better of gicp and kiss_icp on each drive (within 5 %; strictly better on
+:data:`STRICT`, the dropped-scan and VLP-16 drives).
+
+``merge`` mode makes the one table of several ``table`` runs' JSON files (the drives split
+over runs that share the machine; each run has every method on its drives).
 
 ``frames`` mode replays ``eliot_kiss`` on drives and writes one row per frame (JSON lines):
 the network's and the constant-velocity prediction, the KISS-ICP result from each start,
@@ -24,12 +28,16 @@ each result's residual against the map, which start was kept, and each one's err
 the ground-truth motion. Both starts are registered on every frame there, so the rule's
 threshold can be read off the rows.
 
-Example (the figures of ``benchmarks/results/2026-12-18-cpu2``)::
+Example (the figures of ``benchmarks/results/2026-12-18-cpu2``: the drives split over four
+runs that shared the machine, 150 frames each, then one table)::
 
-    nice -n 15 python3 benchmarks/bench_eliot_kiss.py table --data /work/data/heldout_kiss \\
-        --threads 1 --json r.json --markdown r.md
-    nice -n 15 python3 benchmarks/bench_eliot_kiss.py frames --data /work/data/heldout_kiss \\
-        --sequences 43,31 --out frames.jsonl
+    nice -n 15 python3 benchmarks/bench_eliot_kiss.py table --data /work/data/heldout_kiss \
+        --sequences 07,08,09 --max-frames 150 --threads 1 --results runs/a --json table_a.json
+    ...  # 10,21,22 -> b; 31,43,46 -> c; 52,53,61,71 -> d
+    python3 benchmarks/bench_eliot_kiss.py merge --data /work/data/heldout_kiss \
+        --merge runs/a,runs/b,runs/c,runs/d --markdown eliot_kiss.md
+    nice -n 15 python3 benchmarks/bench_eliot_kiss.py frames --data /work/data/heldout_kiss \
+        --sequences 43 --max-frames 150 --out frames.jsonl
 """
 
 from __future__ import annotations
@@ -51,7 +59,9 @@ DRIVES = {
     "31": "hard", "43": "07/drop", "46": "hard/drop",
     "52": "random101/2", "53": "random101/3", "61": "random101/vlp16", "71": "fast/2",
 }  # fmt: skip
-METHODS = ("gicp", "kiss_icp", "eliot", "eliot_gicp", "eliot_kiss")
+#: run in this order (the comparison the table is for first), shown in :data:`SHOWN`'s
+METHODS = ("eliot_kiss", "kiss_icp", "gicp", "eliot_gicp", "eliot")
+SHOWN = ("gicp", "kiss_icp", "eliot", "eliot_gicp", "eliot_kiss")
 #: the drive at 5 Hz: a random drive at 10 Hz with a top speed of 30 m/s (108 km/h)
 FAST = dict(seed=104, max_speed=30.0, max_accel=3.0)
 
@@ -155,30 +165,62 @@ def summarise(rows: list[dict]) -> str:
 STRICT = ("43", "61")
 
 
-def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: int | None):
-    """One :func:`run_benchmark` of :data:`METHODS` on ``seqs`` -> ``(report, markdown)``."""
+def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: int | None, out_dir: Path | None = None):
+    """One :func:`run_benchmark` of :data:`METHODS` on ``seqs`` (each run's results folder
+    under ``out_dir`` when given, written as soon as it finished)."""
     from eliot_lo.cli._options import method_thread_options
     from eliot_lo.odometry.benchmark import run_benchmark
 
     options = {m: method_thread_options(m, threads, {}, override=True) for m in METHODS}
-    report = run_benchmark(root, seqs, list(METHODS), weights=weights, method_options=options,
-                           max_frames=max_frames, progress=False)  # fmt: skip
-    head = "| drive | " + " | ".join(METHODS) + " | eliot_kiss vs the better of gicp / kiss_icp |"
-    lines = [head, "|---|" + "---:|" * len(METHODS) + "---|"]
-    for s in seqs:
-        cells, r = [], {m: report.per_sequence[m][s] for m in METHODS}
-        for m in METHODS:
-            t, rr = r[m]["t_rel"], r[m]["r_rel"]
-            cells.append("-" if t is None or not np.isfinite(t) else f"{t:.2f} / {rr:.2f}")
-        lines.append(f"| {s} {DRIVES[s]} | " + " | ".join(cells) + f" | {_verdict(r, s)} |")
-    hz = [f"{report.summary[m]['hz']:.1f}" for m in METHODS]
-    lines.append("| Hz (all drives) | " + " | ".join(hz) + " | |")
-    return report, "\n".join(lines) + "\n"
+    return run_benchmark(root, seqs, list(METHODS), weights=weights, method_options=options,
+                         max_frames=max_frames, progress=False, out_dir=out_dir, overwrite=True)  # fmt: skip
+
+
+def from_folders(root: Path) -> dict:
+    """A run in the layout of ``BenchmarkReport.to_dict()`` from its results folders
+    ``root/METHOD/SEQ/metrics.json`` (for a run that had not finished: what it finished)."""
+    seqs = sorted({d.name for m in METHODS if (root / m).is_dir() for d in (root / m).iterdir()})
+    per, summary = {}, {}
+    for m in METHODS:
+        per[m], ms, frames = {}, 0.0, 0
+        for s in seqs:
+            f = root / m / s / "metrics.json"
+            js = json.loads(f.read_text()) if f.is_file() else {}
+            per[m][s] = {k: js.get("summary", {}).get(k) for k in ("t_rel", "r_rel", "ate_rmse")}
+            if js:
+                ms += js["timing"]["total_s"] * 1000.0
+                frames += js["frames"] - len(js["skipped_frames"])
+        summary[m] = {"hz": 1000.0 * frames / ms if ms > 0 else float("nan")}
+    return {"sequences": seqs, "per_sequence": per, "summary": summary}
+
+
+def markdown(runs: list[dict]) -> str:
+    """One table of the runs (``BenchmarkReport.to_dict()`` each): a row per drive, the
+    must-show verdict, and each run's Hz (every method of a run shared its machine time)."""
+    head = "| drive | " + " | ".join(SHOWN) + " | eliot_kiss vs the better of gicp / kiss_icp |"
+    lines = [head, "|---|" + "---:|" * len(SHOWN) + "---|"]
+    for run in runs:
+        for s in run["sequences"]:
+            r = {m: run["per_sequence"][m][s] for m in SHOWN}
+            cells = []
+            for m in SHOWN:
+                t, rr, ate = r[m].get("t_rel"), r[m].get("r_rel"), r[m].get("ate_rmse")
+                if t is not None and np.isfinite(t):
+                    cells.append(f"{t:.2f} / {rr:.2f}")
+                else:  # no 100 m segment: the ATE after SE(3) alignment
+                    cells.append("-" if ate is None else f"ATE {ate:.3f} m")
+            lines.append(f"| {s} {DRIVES.get(s, '')} | " + " | ".join(cells) + f" | {_verdict(r, s)} |")
+    for run in runs:
+        hz = [f"{run['summary'][m]['hz']:.1f}" for m in SHOWN]
+        lines.append(f"| Hz, drives {','.join(run['sequences'])} | " + " | ".join(hz) + " | |")
+    return "\n".join(lines) + "\n"
 
 
 def _verdict(r: dict, seq: str) -> str:
     """Whether eliot_kiss is within 5 % of the better classic row (t_rel and r_rel), and on
     :data:`STRICT` drives strictly better than both."""
+    if any(r[m][k] is None or not np.isfinite(r[m][k]) for m in ("gicp", "kiss_icp", "eliot_kiss") for k in ("t_rel", "r_rel")):
+        return "n/a"
     best_t = min(r["gicp"]["t_rel"], r["kiss_icp"]["t_rel"])
     best_r = min(r["gicp"]["r_rel"], r["kiss_icp"]["r_rel"])
     t, rr = r["eliot_kiss"]["t_rel"], r["eliot_kiss"]["r_rel"]
@@ -191,7 +233,7 @@ def _verdict(r: dict, seq: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=["simulate", "table", "frames"])
+    ap.add_argument("mode", choices=["simulate", "table", "frames", "merge"])
     ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root of the drives")
     ap.add_argument("--sequences", default=",".join(DRIVES))
     ap.add_argument("--frames", type=int, default=300)
@@ -201,14 +243,17 @@ def main() -> None:
     ap.add_argument("--max-frames", type=int, default=None, help="the first N frames of each drive")
     ap.add_argument("--out", type=Path, default=None, help="frames mode: the rows as JSON lines")
     ap.add_argument("--json", type=Path, default=None, help="table mode: everything as JSON")
-    ap.add_argument("--markdown", type=Path, default=None, help="table mode: the table")
+    ap.add_argument("--results", type=Path, default=None, help="table mode: every run's results folder, METHOD/SEQ")
+    ap.add_argument("--markdown", type=Path, default=None, help="table / merge mode: the table")
+    ap.add_argument("--merge", default="", help="merge mode: the JSON files (or --results folders) of table runs, comma-separated")
     args = ap.parse_args()
 
     from eliot_lo.sim.raycast import set_default_threads
 
     set_default_threads(args.threads)
     seqs = [s.strip() for s in args.sequences.split(",") if s.strip()]
-    simulate(args.data, seqs, args.frames)
+    if args.mode != "merge":
+        simulate(args.data, seqs, args.frames)
     if args.mode == "simulate":
         return
     import torch
@@ -226,13 +271,19 @@ def main() -> None:
             args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
         print(summarise(rows))
         return
-    report, md = table(args.data, seqs, weights, args.threads, args.max_frames)
+    cmd = "python3 benchmarks/bench_eliot_kiss.py " + " ".join(sys.argv[1:])
+    if args.mode == "merge":
+        runs = [from_folders(Path(f)) if Path(f).is_dir() else json.loads(Path(f).read_text())
+                for f in args.merge.split(",")]  # fmt: skip
+        md = markdown(runs)
+    else:
+        report = table(args.data, seqs, weights, args.threads, args.max_frames, args.results)
+        md = markdown([report.to_dict()])
+        if args.json is not None:
+            report.save_json(args.json)
     print(md)
-    if args.json is not None:
-        report.save_json(args.json)
     if args.markdown is not None:
-        cmd = "python3 benchmarks/bench_eliot_kiss.py " + " ".join(sys.argv[1:])
-        args.markdown.write_text(f"Command: `{cmd}`\n\nt_rel % / r_rel deg/100 m per drive; Hz over all drives.\n\n{md}")
+        args.markdown.write_text(f"Command: `{cmd}`\n\nt_rel % / r_rel deg/100 m per drive; Hz over the drives of each run.\n\n{md}")
 
 
 if __name__ == "__main__":

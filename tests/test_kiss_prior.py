@@ -91,13 +91,14 @@ def test_the_constant_velocity_start_is_kept_where_the_network_is_wrong(drive, w
 
 
 def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
-    """A constant-velocity drive and a network that agrees: one start, KISS-ICP's own poses
-    to the last bit; start='constant_velocity' is KISS-ICP on every frame."""
+    """A constant-velocity drive and a network that agrees: one start, KISS-ICP's own poses;
+    start='constant_velocity' is KISS-ICP on every frame (to rounding: KISS-ICP's TBB
+    reduction need not sum in the same order from run to run)."""
     poses, scans = drive
     frames = list(range(6))
     kiss = _run(make_estimator("kiss_icp"), scans, frames)
     cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity"), scans, frames)
-    np.testing.assert_array_equal(np.stack(cv), np.stack(kiss))
+    np.testing.assert_allclose(np.stack(cv), np.stack(kiss), rtol=0, atol=1e-9)
     est = make_estimator("eliot_kiss", weights=weights)
     _network_says(est, kiss, frames)  # the network predicts KISS-ICP's motions
     starts = []
@@ -119,10 +120,10 @@ def test_batched_equals_sequential(drive, weights):
     assert bat.skipped == [False, False, True, False, False]
     inline = make_estimator("eliot_kiss", weights=weights, overlap=False)  # the network on this thread
     alone = [inline.skip_frame() if f is None else inline.register_frame(f) for f in frames]
-    np.testing.assert_array_equal(np.stack(alone), np.stack(ref))
+    np.testing.assert_allclose(np.stack(alone), np.stack(ref), rtol=0, atol=1e-9)
     seq.reset()  # after a reset: the same run again
-    np.testing.assert_array_equal(np.stack([seq.skip_frame() if f is None else seq.register_frame(f) for f in frames]),
-                                  np.stack(ref))  # fmt: skip
+    again = [seq.skip_frame() if f is None else seq.register_frame(f) for f in frames]
+    np.testing.assert_allclose(np.stack(again), np.stack(ref), rtol=0, atol=1e-9)
 
 
 def _refusal(est, points):

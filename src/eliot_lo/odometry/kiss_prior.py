@@ -11,14 +11,14 @@ low scan rate. ELiOT predicts ``T_{k-1}_k`` from the two scans alone (no motion 
 package's classes (``KissICP``: preprocessor, voxelization, ``VoxelHashMap``, adaptive
 threshold, ``Registration``; its deskew off by default, as the ``kiss_icp`` method), and
 chooses the start of each scan's registration by the rule below. Where it keeps the
-constant-velocity start, every number is the ``kiss_icp`` method's.
+constant-velocity start, every step is the ``kiss_icp`` method's.
 
 The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says which case):
 
 1. ``agree``. The network's prediction ``T_net = T_world_ref @ T_ref_k`` (``ref``: the last
    registered scan) and the constant-velocity one ``T_cv`` differ by ``inv(T_cv) @ T_net``.
    Within ``agree_translation`` (m) and ``agree_rotation`` (deg): one registration, from
-   ``T_cv``: KISS-ICP itself, to the last bit.
+   ``T_cv``: KISS-ICP itself (the ``kiss_icp`` method's poses, to rounding).
 2. Otherwise both starts are registered against the same map, threshold and kernel.
    ``both`` / ``both_network``: results within :data:`SAME_MINIMUM` of each other are one
    minimum; the result kept is the one from the start that was closer to it, in KISS-ICP's
