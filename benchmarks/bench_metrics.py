@@ -6,7 +6,7 @@ odometry result would be. Prints a table (and JSON with --json) of the best-of-`
 wall time per sequence for ``kitti_sequence_errors`` and for the full ``kitti_evaluate``
 (adds ATE and RPE). Timings are noisy on a shared machine: report the figure with that caveat.
 
-    python3 benchmarks/bench_metrics.py [--root ../shared/data/kitti_odometry] [--repeat 5]
+    python3 benchmarks/bench_metrics.py [--root KITTI_GT_FOLDER] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -21,8 +21,9 @@ import numpy as np
 from eliot_lo.core import geometry as g
 from eliot_lo.core.metrics import kitti_evaluate, kitti_sequence_errors
 from eliot_lo.io.kitti import read_poses
+from eliot_lo.sim.trajectory import kitti_gt_root
 
-DEFAULT_ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti_odometry"
+DEFAULT_ROOT = kitti_gt_root()  # the ground truth shipped with the package
 
 
 def perturb(P: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Shared fixtures: the real KITTI ground truth in ../shared/data, and small random data."""
+"""Shared fixtures: the real KITTI ground truth shipped with the package, and small random data."""
 
 from __future__ import annotations
 
@@ -7,16 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-KITTI_GT = REPO.parent / "shared" / "data" / "kitti_odometry"
-
 
 @pytest.fixture(scope="session")
 def kitti_gt_root() -> Path:
-    """Folder with the real KITTI ground truth (poses/, times/, calib/); skips when absent."""
-    if not (KITTI_GT / "poses" / "00.txt").is_file():
-        pytest.skip(f"real KITTI ground truth not found at {KITTI_GT}")
-    return KITTI_GT
+    """The package's folder of real KITTI ground truth (poses/, times/, calib/ of 00-10)."""
+    from eliot_lo.sim.trajectory import KITTI_GT_PACKAGE_DATA
+
+    assert (KITTI_GT_PACKAGE_DATA / "poses" / "00.txt").is_file(), "KITTI ground truth missing from the package"
+    return KITTI_GT_PACKAGE_DATA
 
 
 @pytest.fixture

@@ -279,13 +279,13 @@ def test_read_poses_return_lines_skips_blank_lines(tmp_path):
 
 
 def test_parse_calib_is_read_calib_of_the_text(kitti_gt_root, tmp_path):
-    from eliot_lo.sim.trajectory import KITTI_CALIB_00_02, kitti_calib_00_02
+    from eliot_lo.sim.trajectory import kitti_calib_00_02
 
     text = (kitti_gt_root / "calib" / "00-02.txt").read_text()
     parsed, read = kitti.parse_calib(text), kitti.read_calib(kitti_gt_root / "calib" / "00-02.txt")
     for name in ("P0", "P1", "P2", "P3", "Tr"):
         np.testing.assert_array_equal(getattr(parsed, name), getattr(read, name))
-    np.testing.assert_array_equal(kitti.parse_calib(KITTI_CALIB_00_02).Tr, kitti_calib_00_02().Tr)
+    np.testing.assert_array_equal(parsed.Tr, kitti_calib_00_02().Tr)
     # without a file: the line only; with path= the file and the line, as read_calib
     with pytest.raises(EliotError, match=r"^not a number: 'x'$") as info:
         kitti.parse_calib("\nTr: 1 2 x 4\n")

@@ -36,11 +36,8 @@ def test_shipped_weights_track_a_held_out_drive(tmp_path):
     from eliot_lo.sim import simulate_sequence
     from eliot_lo.sim.trajectory import load_trajectory
 
-    try:
-        T_world, times = load_trajectory("09", frames=range(140))
-        mean = _mean_training_motion()
-    except EliotError as exc:  # pragma: no cover - without ../shared/data
-        pytest.skip(str(exc))
+    T_world, times = load_trajectory("09", frames=range(140))
+    mean = _mean_training_motion()
     simulate_sequence(tmp_path, "09", T_world, times, progress=False)
     seq = KittiSequence(tmp_path, "09")
     est = make_estimator("eliot", weights=WEIGHTS)

@@ -20,7 +20,7 @@ from eliot_lo.sim import (
     random_drive,
     simulate_sequence,
 )
-from eliot_lo.sim.trajectory import KITTI_CALIB_00_02
+from eliot_lo.sim.trajectory import KITTI_GT_PACKAGE_DATA
 from eliot_lo.sim.surfaces import BUILDING, CAR, MOVING_CAR, ROAD, TERRAIN, VEGETATION
 
 
@@ -323,8 +323,7 @@ def test_layout_read_back_by_kitti_sequence(tmp_path):
     np.testing.assert_allclose(seq.timestamps, t, atol=1e-9)
     np.testing.assert_allclose(seq.gt_poses, T, atol=1e-9)
     calib = read_calib(path / "calib.txt")
-    ref = tmp_path / "ref.txt"
-    ref.write_text(KITTI_CALIB_00_02)
+    ref = KITTI_GT_PACKAGE_DATA / "calib" / "00-02.txt"
     np.testing.assert_allclose(calib.Tr, read_calib(ref).Tr, atol=1e-12)
     np.testing.assert_allclose(calib.P2, read_calib(ref).P2, atol=1e-9)
     pts = seq[3]
@@ -342,10 +341,6 @@ def test_builtin_calibration_is_kittis(kitti_gt_root):
     from eliot_lo.sim.trajectory import kitti_calib_00_02
 
     np.testing.assert_array_equal(kitti_calib_00_02().Tr, real.Tr)
-    text = (kitti_gt_root / "calib" / "00-02.txt").read_text()
-    assert [ln.split() for ln in text.splitlines() if ln.strip()] == [
-        ln.split() for ln in KITTI_CALIB_00_02.splitlines()
-    ]
 
 
 def test_kitti_trajectory_converted_to_the_lidar_frame(kitti_gt_root):
@@ -478,7 +473,7 @@ def test_non_rigid_pose_names_the_file_line(tmp_path):
 def test_builtin_calibration_without_data_writes_nothing(tmp_path, monkeypatch):
     import tempfile
 
-    from eliot_lo.io.kitti import parse_calib
+    from eliot_lo.io.kitti import read_calib
     from eliot_lo.sim.trajectory import kitti_calib_00_02
 
     monkeypatch.setenv("ELIOT_KITTI_GT", str(tmp_path / "none"))
@@ -488,7 +483,7 @@ def test_builtin_calibration_without_data_writes_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(tempfile, "mkdtemp", refuse)
     monkeypatch.setattr(tempfile, "mkstemp", refuse)
-    np.testing.assert_array_equal(kitti_calib_00_02().Tr, parse_calib(KITTI_CALIB_00_02).Tr)
+    np.testing.assert_array_equal(kitti_calib_00_02().Tr, read_calib(KITTI_GT_PACKAGE_DATA / "calib" / "00-02.txt").Tr)
 
 
 def test_poses_file_trajectory_and_frame_ranges(tmp_path):

@@ -1,7 +1,7 @@
 """``eliot demo``: the whole pipeline on built-in data, in about a minute on a laptop CPU.
 
-1. simulate a KITTI-like 64-beam sequence along KITTI 07's real trajectory (or a random
-   drive when the KITTI ground truth is not next to the checkout), frames ``--frames A:B``
+1. simulate a KITTI-like 64-beam sequence along KITTI 07's real trajectory (the ground
+   truth shipped with the package; ``--trajectory`` picks another), frames ``--frames A:B``
    of it (the same meaning as in ``eliot simulate``);
 2. run every selected odometry method over it, frame by frame, with the same pipeline as
    ``eliot odometry``, plus ELiOT (``eliot``, ``eliot_gicp``) with ``--weights`` or the
@@ -28,8 +28,8 @@ DEFAULT_METHODS = "gicp,icp_pt2pl,icp_pt2pt,kiss_icp"
 def demo(
     out: Annotated[Path, typer.Option(help="Folder for the simulated data and all results.")] = Path("eliot_demo"),
     trajectory: Annotated[
-        str, typer.Option(help="KITTI ground-truth id 00-10, a poses file, 'random', or 'auto' (07, else random).")
-    ] = "auto",
+        str, typer.Option(help="KITTI ground-truth id 00-10, a poses file, or 'random'.")
+    ] = "07",
     frames: Annotated[
         str, typer.Option(help="Frame range A:B of the trajectory to simulate, as in eliot simulate (~160 frames for 100 m segments).")
     ] = "0:250",
@@ -79,15 +79,7 @@ def demo(
         method_list += [m for m in LEARNED_METHODS if m not in method_list]
     console = Console()
     spec = trajectory
-    if spec == "auto":
-        try:
-            T_world_lidar, times = load_trajectory("07", frames=frames)
-            spec = "07"
-        except EliotError:
-            T_world_lidar, times = load_trajectory("random", frames=frames, seed=seed)
-            spec = "random"
-    else:
-        T_world_lidar, times = load_trajectory(spec, frames=frames, seed=seed)
+    T_world_lidar, times = load_trajectory(spec, frames=frames, seed=seed)
     seq = demo_sequence_id(spec)
 
     data_root = out / "data"

@@ -5,8 +5,8 @@ timestamps ``(N,)``:
 
 * ``"00"`` .. ``"10"``: the real KITTI odometry ground truth (camera frame) converted to the
   LiDAR frame with the ``Tr`` of ``calib/00-02.txt`` (``T_world_lidar = inv(Tr) P Tr``), with
-  KITTI's own ``times/XX.txt``. The data folder is ``$ELIOT_KITTI_GT`` or
-  ``shared/data/kitti_odometry`` next to the repository (``../shared/data`` from its root).
+  KITTI's own ``times/XX.txt``, shipped with the package (:func:`kitti_gt_root`; another
+  folder of the same layout with ``$ELIOT_KITTI_GT``).
 * a path to a poses file (12 numbers a line, KITTI camera frame as written by the devkit
   and by ``eliot simulate``). It is converted with the ``calib.txt`` of the KITTI layout it
   sits in (``ROOT/poses/XX.txt`` -> ``ROOT/sequences/XX/calib.txt``) when present, else with
@@ -30,10 +30,10 @@ from eliot_lo.core.geometry import make_se3, rot_y, rot_z
 from eliot_lo.errors import EliotError
 
 __all__ = [
-    "KITTI_CALIB_00_02",
     "KITTI_GT_SEQUENCES",
-    "kitti_gt_root",
+    "KITTI_GT_PACKAGE_DATA",
     "kitti_calib_00_02",
+    "kitti_gt_root",
     "load_trajectory",
     "parse_frames",
     "random_drive",
@@ -42,41 +42,26 @@ __all__ = [
 KITTI_GT_SEQUENCES = tuple(f"{i:02d}" for i in range(11))
 RANDOM_DEFAULT_FRAMES = 1000
 
-# calib.txt of KITTI odometry sequences 00-02 (the file in shared/data/.../calib/00-02.txt),
-# kept here so the simulator writes the real calibration even without the data folder.
-KITTI_CALIB_00_02 = """\
-P0: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 0.000000000000e+00 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 0.000000000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 0.000000000000e+00
-P1: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 -3.861448000000e+02 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 0.000000000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 0.000000000000e+00
-P2: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 4.538225000000e+01 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 -1.130887000000e-01 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 3.779761000000e-03
-P3: 7.188560000000e+02 0.000000000000e+00 6.071928000000e+02 -3.372877000000e+02 0.000000000000e+00 7.188560000000e+02 1.852157000000e+02 2.369057000000e+00 0.000000000000e+00 0.000000000000e+00 1.000000000000e+00 4.915215000000e-03
-Tr: 4.276802385584e-04 -9.999672484946e-01 -8.084491683471e-03 -1.198459927713e-02 -7.210626507497e-03 8.081198471645e-03 -9.999413164504e-01 -5.403984729748e-02 9.999738645903e-01 4.859485810390e-04 -7.206933692422e-03 -2.921968648686e-01
-"""
+#: KITTI odometry ground truth of 00-10 shipped with the package (``poses/XX.txt``,
+#: ``times/XX.txt``, ``calib/00-02.txt``; (c) Geiger, Lenz, Urtasun, CC BY-NC-SA 3.0, see
+#: its ``README.md``)
+KITTI_GT_PACKAGE_DATA = Path(__file__).resolve().parents[1] / "data" / "kitti_odometry"
 
 
-def kitti_gt_root() -> Path | None:
-    """The folder with KITTI's ``poses/``, ``times/``, ``calib/``: ``$ELIOT_KITTI_GT``, else
-    ``shared/data/kitti_odometry`` beside the repository (or the working directory); None
-    when neither exists."""
+def kitti_gt_root() -> Path:
+    """The folder with KITTI's ``poses/``, ``times/``, ``calib/``: ``$ELIOT_KITTI_GT`` when
+    set, else the package's own copy (:data:`KITTI_GT_PACKAGE_DATA`)."""
     env = os.environ.get("ELIOT_KITTI_GT")
-    if env:
-        return Path(env)
-    here = Path(__file__).resolve()
-    candidates = [p / "shared" / "data" / "kitti_odometry" for p in here.parents]
-    candidates.append(Path.cwd().parent / "shared" / "data" / "kitti_odometry")
-    for c in candidates:
-        if (c / "poses").is_dir():
-            return c
-    return None
+    return Path(env) if env else KITTI_GT_PACKAGE_DATA
 
 
 def kitti_calib_00_02():
-    """The 00-02 :class:`~eliot_lo.io.kitti.KittiCalib` (file when present, else built in)."""
-    from eliot_lo.io.kitti import parse_calib, read_calib
+    """The :class:`~eliot_lo.io.kitti.KittiCalib` of sequences 00-02: ``calib/00-02.txt`` of
+    :func:`kitti_gt_root`, or the package's when that folder has none."""
+    from eliot_lo.io.kitti import read_calib
 
-    root = kitti_gt_root()
-    if root is not None and (root / "calib" / "00-02.txt").is_file():
-        return read_calib(root / "calib" / "00-02.txt")
-    return parse_calib(KITTI_CALIB_00_02)
+    path = kitti_gt_root() / "calib" / "00-02.txt"
+    return read_calib(path if path.is_file() else KITTI_GT_PACKAGE_DATA / "calib" / "00-02.txt")
 
 
 def parse_frames(frames, n: int | None, *, what: str = "trajectory") -> range:
@@ -147,11 +132,8 @@ def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.nd
                 f"unknown trajectory {spec!r}: KITTI ground truth exists for 00-10 only"
             )
         root = kitti_gt_root()
-        if root is None or not (root / "poses" / f"{seq}.txt").is_file():
-            where = root if root is not None else "shared/data/kitti_odometry"
-            raise EliotError(
-                f"KITTI ground truth for {seq} not found (set ELIOT_KITTI_GT)", path=where
-            )
+        if not (root / "poses" / f"{seq}.txt").is_file():
+            raise EliotError(f"KITTI ground truth for {seq} not found ($ELIOT_KITTI_GT)", path=root)
         P = read_poses(root / "poses" / f"{seq}.txt")
         times_path = root / "times" / f"{seq}.txt"
         t = read_times(times_path) if times_path.is_file() else np.arange(len(P)) * KITTI_FRAME_PERIOD
