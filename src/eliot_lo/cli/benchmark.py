@@ -37,10 +37,12 @@ def benchmark(
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
+    from eliot_lo.cli._options import method_thread_options
     from eliot_lo.cli._paths import check_output_dir, check_output_file
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
     from eliot_lo.odometry.registry import METHOD_TABLE, load_method_options, method_name, options_by_method
+    from eliot_lo.threads import ODOMETRY_THREADS, restoring_torch_threads
+    from eliot_lo.threads import resolve as resolve_threads
 
     check_output_file(json_path, "--json")
     check_output_file(markdown, "--markdown")
@@ -51,11 +53,11 @@ def benchmark(
     if device is not None:
         for m in learned:
             options.setdefault(m, {})["device"] = device
-    n_threads = resolve_threads(threads)
+    n_threads = resolve_threads(threads, ODOMETRY_THREADS)
     for m in names:
         options[m] = method_thread_options(m, n_threads, options.get(m, {}), override=threads is not None)
     console = Console(stderr=True)
-    with torch_threads(n_threads, needed=bool(learned)):
+    with restoring_torch_threads():
         report = run_benchmark(
             data, sequences, methods, weights=weights, max_frames=max_frames, method_options=options,
             out_dir=out, overwrite=overwrite, progress=progress, console=console,

@@ -45,7 +45,7 @@ def odometry(
     """Run LiDAR odometry with one method and write poses, config, timings, metrics and plots."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import frame_range, method_thread_options, resolve_threads, torch_threads
+    from eliot_lo.cli._options import frame_range, method_thread_options
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.io.dataset import open_dataset
@@ -58,6 +58,8 @@ def odometry(
         method_name,
         with_weights,
     )
+    from eliot_lo.threads import ODOMETRY_THREADS, restoring_torch_threads
+    from eliot_lo.threads import resolve as resolve_threads
 
     check_output_dir(out, "--out", overwrite=overwrite)
     key = method_name(method)
@@ -70,12 +72,12 @@ def odometry(
         raise EliotError(f"--weights / --device are for the learned methods ({', '.join(LEARNED_METHODS)}), not {key}")
     options.update({k: v for k, v in given.items() if v is not None})  # a flag overrides only when given
     options = with_weights(key, options)
-    n_threads = resolve_threads(threads)
+    n_threads = resolve_threads(threads, ODOMETRY_THREADS)
     options = method_thread_options(key, n_threads, options, override=threads is not None)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:
         selection = frame_range(frames, len(dataset)) or range(len(dataset))
-        with torch_threads(n_threads, needed=learned):
+        with restoring_torch_threads():
             estimator = make_estimator(key, **options)
             pipe = OdometryPipeline(
                 dataset, estimator, out, start=selection.start,

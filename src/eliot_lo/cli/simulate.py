@@ -49,7 +49,7 @@ def simulate(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     threads: Annotated[
         int | None,
-        typer.Option("--threads", min=1, help="Ray-casting threads (default: every core, at most 8; same files for any)."),
+        typer.Option("--threads", min=0, help="Ray-casting threads; 0: all cores (default: every core, at most 8; same files for any)."),
     ] = None,
 ) -> int:
     """Simulate a KITTI-like LiDAR sequence along a trajectory."""

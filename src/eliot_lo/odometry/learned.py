@@ -61,6 +61,7 @@ from eliot_lo.core.geometry import dual_quat_to_matrix, inverse, rotation_angle
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import FrameToFrameEstimator
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
+from eliot_lo.threads import set_torch_threads
 
 __all__ = [
     "EliotConfig",
@@ -115,12 +116,9 @@ class EliotPredictor:
         path = Path(cfg.weights)
         if not path.exists():
             raise EliotError("weights not found", path=path)
-        import torch
-
         from eliot_lo.model.serialization import load_weights
 
-        if cfg.num_threads is not None:
-            torch.set_num_threads(cfg.num_threads)
+        set_torch_threads(cfg.num_threads)
         self.device = self._device(cfg.device)
         self.model = load_weights(path)  # EliotError on a config that does not match the tensors
         self.model.to(self.device).eval()

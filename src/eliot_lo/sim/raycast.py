@@ -9,8 +9,8 @@ is in units of the direction's length
 * ``embree``: Intel Embree through the ``embreex`` wheel (the binding trimesh's
   ``ray_pyembree`` uses), called directly to skip trimesh's per-call bookkeeping. embreex
   casts one ray after the other with the GIL released, so a scan's rays are cast in
-  ``threads`` contiguous chunks on a shared thread pool (:func:`default_threads`: every
-  core, at most 8; chunks of at least :data:`MIN_RAYS_PER_THREAD` rays). Each ray's hit is
+  ``threads`` contiguous chunks on a shared thread pool (:func:`default_threads`:
+  :func:`eliot_lo.threads.raycast_threads`; chunks of at least :data:`MIN_RAYS_PER_THREAD` rays). Each ray's hit is
   computed alone, so the result is the same bytes for any number of threads.
   embreex copies a mesh into Embree one vertex coordinate at a time through Python
   indexing (~0.3 s for the 150k triangles of a street window, ten times Embree's BVH
@@ -26,7 +26,6 @@ is in units of the direction's length
 from __future__ import annotations
 
 import ctypes
-import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
@@ -34,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eliot_lo import threads as cpu_threads
 from eliot_lo.errors import EliotError
 
 __all__ = [
@@ -62,24 +62,15 @@ def set_default_threads(threads: int | None) -> None:
 
 
 def resolve_threads(threads: int | None) -> int:
-    """``threads`` checked (``>= 1``), or :func:`default_threads` for ``None``."""
-    if threads is None:
-        return default_threads()
-    if int(threads) < 1:
-        raise EliotError(f"threads must be >= 1, got {threads}")
-    return int(threads)
+    """Ray-casting threads of ``threads`` by the rule of :func:`eliot_lo.threads.resolve`
+    (``None``: :func:`default_threads`, ``0``: every usable core)."""
+    return cpu_threads.resolve(threads, default_threads, what="threads")
 
 
 def default_threads() -> int:
-    """Ray-casting threads when none are asked for: :func:`set_default_threads`'s, else the
-    cores this process may use, at most 8."""
-    if _DEFAULT_THREADS is not None:
-        return _DEFAULT_THREADS
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):  # pragma: no cover - not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(8, cores))
+    """Ray-casting threads when none are asked for: :func:`set_default_threads`'s, else
+    :func:`eliot_lo.threads.raycast_threads`."""
+    return cpu_threads.raycast_threads() if _DEFAULT_THREADS is None else _DEFAULT_THREADS
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:

@@ -41,6 +41,7 @@ from torch.utils.data import DataLoader
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_open
+from eliot_lo.threads import set_torch_threads
 from eliot_lo.train.config import DataConfig, ExperimentConfig, fold_data_into_model_input
 from eliot_lo.train.data import (
     EpochSampler,
@@ -320,8 +321,7 @@ def train(
         raise EliotError("a run exists here already; pass --resume to continue it or choose another --out",
                          path=out_dir)
     torch.set_float32_matmul_precision(cfg.trainer.matmul_precision)
-    if cfg.trainer.threads is not None:
-        torch.set_num_threads(cfg.trainer.threads)
+    set_torch_threads(cfg.trainer.threads)
     pl.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
     module = EliotLightningModule(cfg)
     data = PairDataModule(cfg, train_ds, val_ds)
