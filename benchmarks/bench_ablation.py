@@ -57,6 +57,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
 
     results = {}
     for row in args.rows.split(","):
@@ -71,7 +72,7 @@ def main() -> None:
             print("[train]", " ".join(cmd), file=sys.stderr)
             subprocess.run(cmd, check=True)
         minutes = (time.perf_counter() - t0) / 60
-        table = run_benchmark(args.data, args.sequences, ["eliot"], weights=run / "model.safetensors",
+        table = run_benchmark(args.data, args.sequences, ["eliot"], flags=RunFlags(weights=run / "model.safetensors"),
                               progress=False)  # fmt: skip
         results[row] = {"train_minutes": minutes, "table": table.to_dict()}
         s = table.to_dict()["summary"]["eliot"]

@@ -128,11 +128,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="also keep every run's results folder here")
     args = ap.parse_args()
 
-    import torch
-
     from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
 
-    torch.set_num_threads(args.threads)
     results = {}
     for group in args.groups.split(","):
         specs = HELDOUT if group == "heldout" else HARD
@@ -140,7 +138,7 @@ def main() -> None:
             ensure(args.data, seq, spec, args.frames)
         seqs = list(specs)
         table = run_benchmark(args.data, seqs, [m.strip() for m in args.methods.split(",")],
-                              weights=args.weights, progress=False, overwrite=True,
+                              flags=RunFlags(weights=args.weights, threads=args.threads), progress=False, overwrite=True,
                               out_dir=None if args.out is None else args.out / group)  # fmt: skip
         print(f"\n## {group}: {', '.join(f'{s}={specs[s]}' for s in seqs)}")
         print(table.to_markdown())

@@ -83,20 +83,15 @@ def main(argv: list[str] | None = None) -> int:
 
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
 
     sequences = [f"{int(s):02d}" for s in parse_list(args.sequences)]
     methods = args.methods or (CLASSIC + (",eliot,eliot_gicp" if args.weights else ""))
-    options: dict[str, dict] = {}
-    for m in parse_list(methods):
-        if m in ("eliot", "eliot_gicp") and args.device:
-            options.setdefault(m, {})["device"] = args.device
-    if args.batch_size > 1:
-        options.setdefault("eliot", {})["batch_size"] = args.batch_size
+    flags = RunFlags(weights=args.weights, device=args.device, batch_size=args.batch_size if args.batch_size > 1 else None)
     try:
         ensure_simulated(args.data, sequences, args.frames, args.start, args.azimuth_bins, args.seed)
         t0 = time.perf_counter()
-        report = run_benchmark(args.data, sequences, methods, weights=args.weights, method_options=options,
-                               out_dir=args.out, progress=True)
+        report = run_benchmark(args.data, sequences, methods, flags=flags, out_dir=args.out, progress=True)
     except EliotError as exc:
         print(f"bench_odometry: error: {exc}", file=sys.stderr)
         return 2

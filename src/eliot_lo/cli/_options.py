@@ -14,28 +14,12 @@ is the count ``0:N``.
 
 from __future__ import annotations
 
-from typing import Any
-
 from eliot_lo.errors import EliotError
 
-__all__ = ["frame_range", "method_thread_options"]
+__all__ = ["frame_range"]
 
 THREADS_HELP = "CPU threads per method (torch, small_gicp, KISS-ICP); 0: all cores. Default 1: never oversubscribes."
 FRAMES_HELP = "Frame range A:B (B exclusive; either side may be left out), as in eliot simulate."
-
-
-def method_thread_options(method: str, threads: int, options: dict[str, Any], *, override: bool) -> dict[str, Any]:
-    """``options`` of ``method`` with its thread settings; ``override``: replace ones already set."""
-    out = dict(options)
-    key = "max_num_threads" if method == "kiss_icp" else "num_threads"
-    if override or key not in out:
-        out[key] = threads
-    if method == "eliot_gicp":  # the GICP refinement has its own setting
-        gicp = dict(out.get("gicp") or {})
-        if override or "num_threads" not in gicp:
-            gicp["num_threads"] = threads
-        out["gicp"] = gicp
-    return out
 
 
 def frame_range(text: str | None, num_frames: int | None) -> range | None:

@@ -37,30 +37,19 @@ def benchmark(
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import method_thread_options
     from eliot_lo.cli._paths import check_output_dir, check_output_file
-    from eliot_lo.odometry.benchmark import parse_list, run_benchmark
-    from eliot_lo.odometry.registry import METHOD_TABLE, load_method_options, method_name, options_by_method
-    from eliot_lo.threads import ODOMETRY_THREADS, restoring_torch_threads
-    from eliot_lo.threads import resolve as resolve_threads
+    from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
+    from eliot_lo.threads import restoring_torch_threads
 
     check_output_file(json_path, "--json")
     check_output_file(markdown, "--markdown")
     check_output_dir(out, "--out")
-    options = options_by_method(load_method_options(config), path=config) if config is not None else {}
-    names = [method_name(m) for m in parse_list(methods)]
-    learned = [m for m in names if METHOD_TABLE[m].learned]
-    if device is not None:
-        for m in learned:
-            options.setdefault(m, {})["device"] = device
-    n_threads = resolve_threads(threads, ODOMETRY_THREADS)
-    for m in names:
-        options[m] = method_thread_options(m, n_threads, options.get(m, {}), override=threads is not None)
     console = Console(stderr=True)
     with restoring_torch_threads():
         report = run_benchmark(
-            data, sequences, methods, weights=weights, max_frames=max_frames, method_options=options,
-            out_dir=out, overwrite=overwrite, progress=progress, console=console,
+            data, sequences, methods, method_options=config, flags=RunFlags(weights=weights, device=device, threads=threads),
+            max_frames=max_frames, out_dir=out, overwrite=overwrite, progress=progress, console=console,
         )
     out = Console()
     if not out.is_terminal:  # a file or a pipe: do not squeeze the table into 80 columns

@@ -52,14 +52,12 @@ def demo(
     """Simulate a KITTI-like sequence, run odometry methods on it and print the comparison table."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import method_thread_options
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
-    from eliot_lo.odometry.registry import LEARNED_METHODS, method_name
+    from eliot_lo.odometry.registry import LEARNED_METHODS, RunFlags, method_name
     from eliot_lo.sim import load_trajectory, simulate_sequence
-    from eliot_lo.threads import ODOMETRY_THREADS, restoring_torch_threads
-    from eliot_lo.threads import resolve as resolve_threads
+    from eliot_lo.threads import restoring_torch_threads
 
     check_output_dir(out, "--out")  # the demo replaces its own data/ and results/ in it
     if ":" not in frames:
@@ -94,11 +92,9 @@ def demo(
     )
 
     console.print(f"[bold]2/3[/] running {', '.join(method_list)}" + (f" (ELiOT weights: {weights})" if learned else ""))
-    n_threads = resolve_threads(threads, ODOMETRY_THREADS)
-    options = {m: method_thread_options(m, n_threads, {}, override=True) for m in method_list}
     with restoring_torch_threads():
         report = run_benchmark(
-            data_root, [seq], method_list, weights=weights, method_options=options, out_dir=out / "results",
+            data_root, [seq], method_list, flags=RunFlags(weights=weights, threads=threads), out_dir=out / "results",
             overwrite=True, progress=True, console=console,
         )
 

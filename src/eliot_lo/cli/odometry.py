@@ -3,9 +3,11 @@
 DATA is a KITTI odometry root (with ``--sequence``), a KITTI sequence folder or its
 ``velodyne/`` folder, a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans, or a ROS 1 ``.bag`` /
 ROS 2 bag folder with PointCloud2 scans (``--topic``). The results folder is described in
-:mod:`eliot_lo.odometry.results`. ``-c`` gives the method's settings; a flag overrides one
-of them only when it is given (``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads`` and ``--frames`` are described in
-:mod:`eliot_lo.cli._options`.
+:mod:`eliot_lo.odometry.results`. ``-c`` gives the method's settings, or replays a results
+folder's ``config.yaml``; the method's settings come from
+:func:`eliot_lo.odometry.registry.resolve` (a flag overrides a setting only when it is
+given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads`` and
+``--frames`` are described in :mod:`eliot_lo.cli._options`.
 """
 
 from __future__ import annotations
@@ -21,14 +23,17 @@ from eliot_lo.cli._options import FRAMES_HELP, THREADS_HELP
 def odometry(
     data: Annotated[Path, typer.Argument(help="KITTI root, sequence folder, scan folder, .bag or ROS 2 bag folder.")],
     method: Annotated[
-        str, typer.Option("--method", "-m", help="eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp or eliot_gicp.")
-    ] = "gicp",
+        str | None,
+        typer.Option("--method", "-m", help="eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp or eliot_gicp (default: gicp, or the -c run's)."),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Results folder (created; replaced with --overwrite).")] = Path("results"),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace a non-empty results folder.")] = False,
     weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights (.safetensors) for eliot / eliot_gicp (default: the shipped ones).")] = None,
     sequence: Annotated[str | None, typer.Option("--sequence", "-s", help="Sequence id of a KITTI root, e.g. 07.")] = None,
     topic: Annotated[str | None, typer.Option("--topic", "-t", help="PointCloud2 topic of a bag (default: the only one).")] = None,
-    config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML/JSON file with the method's settings.")] = None,
+    config: Annotated[
+        Path | None, typer.Option("--config", "-c", help="YAML/JSON file with the method's settings, or a results folder's config.yaml.")
+    ] = None,
     frames: Annotated[str | None, typer.Option("--frames", "-f", help=FRAMES_HELP)] = None,
     max_frames: Annotated[int | None, typer.Option("--max-frames", min=1, help="Only the first N frames (of --frames).")] = None,
     max_skipped: Annotated[
@@ -45,47 +50,29 @@ def odometry(
     """Run LiDAR odometry with one method and write poses, config, timings, metrics and plots."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import frame_range, method_thread_options
+    from eliot_lo.cli._options import frame_range
     from eliot_lo.cli._paths import check_output_dir
-    from eliot_lo.errors import EliotError
     from eliot_lo.io.dataset import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
-    from eliot_lo.odometry.registry import (
-        LEARNED_METHODS,
-        METHOD_TABLE,
-        load_method_options,
-        make_estimator,
-        method_name,
-        with_weights,
-    )
+    from eliot_lo.odometry.registry import RunFlags, make_estimator, resolve
     from eliot_lo.threads import ODOMETRY_THREADS, restoring_torch_threads
     from eliot_lo.threads import resolve as resolve_threads
 
     check_output_dir(out, "--out", overwrite=overwrite)
-    key = method_name(method)
-    learned = METHOD_TABLE[key].learned
-    options = load_method_options(config) if config is not None else {}
-    given = {"weights": weights, "device": device}
-    if batch_size is not None and "batch_size" in METHOD_TABLE[key].config.model_fields:
-        given["batch_size"] = batch_size
-    if not learned and (weights is not None or device is not None):
-        raise EliotError(f"--weights / --device are for the learned methods ({', '.join(LEARNED_METHODS)}), not {key}")
-    options.update({k: v for k, v in given.items() if v is not None})  # a flag overrides only when given
-    options = with_weights(key, options)
-    n_threads = resolve_threads(threads, ODOMETRY_THREADS)
-    options = method_thread_options(key, n_threads, options, override=threads is not None)
+    flags = RunFlags(weights=weights, device=device, batch_size=batch_size, threads=threads)
+    key, settings = resolve(method, config, flags)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:
         selection = frame_range(frames, len(dataset)) or range(len(dataset))
         with restoring_torch_threads():
-            estimator = make_estimator(key, **options)
+            estimator = make_estimator(key, settings)
             pipe = OdometryPipeline(
                 dataset, estimator, out, start=selection.start,
                 max_frames=min(len(selection), max_frames or len(selection)), max_skipped=max_skipped,
                 overwrite=overwrite, progress=progress, plots=plots, console=Console(stderr=True),
                 run_config={"command": {
                     "data": str(data), "method": key, "sequence": sequence, "topic": topic,
-                    "frames": frames, "max_frames": max_frames, "threads": n_threads,
+                    "frames": frames, "max_frames": max_frames, "threads": resolve_threads(threads, ODOMETRY_THREADS),
                 }},
             )
             res = pipe.run()
@@ -109,3 +96,4 @@ def odometry(
     out_console.print(line, highlight=False)
     out_console.print(f"results: {out}", highlight=False)
     return 0
+

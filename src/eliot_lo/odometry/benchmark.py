@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from eliot_lo.errors import EliotError
-from eliot_lo.odometry.registry import METHOD_TABLE, make_estimator, method_name, options_by_method, with_weights
+from eliot_lo.odometry.registry import METHOD_TABLE, RunFlags, make_estimator, method_name, resolve_many
 
 __all__ = ["BenchmarkReport", "run_benchmark", "parse_list"]
 
@@ -128,9 +128,9 @@ def run_benchmark(
     sequences: Sequence[str] | str,
     methods: Sequence[str] | str,
     *,
-    weights: str | Path | None = None,
+    method_options: str | Path | Mapping[str, Mapping[str, Any]] | None = None,
+    flags: RunFlags | None = None,
     max_frames: int | None = None,
-    method_options: Mapping[str, Mapping[str, Any]] | None = None,
     out_dir: str | Path | None = None,
     overwrite: bool = False,
     progress: bool = True,
@@ -138,8 +138,10 @@ def run_benchmark(
 ) -> BenchmarkReport:
     """Run ``methods`` on ``sequences`` of the KITTI-layout ``data_root``; see the module docs.
 
-    ``weights``: for the learned methods (``eliot``, ``eliot_gicp``) unless their options
-    name their own. ``method_options``: ``{method: {setting: value}}``. ``out_dir``: also
+    Each method's settings come from :func:`eliot_lo.odometry.registry.resolve_many`:
+    ``method_options`` (``{method: {setting: value}}``, or a YAML / JSON file of it) and the
+    command line's ``flags`` (weights and device for the learned methods, threads for
+    every method), all validated before anything runs. ``out_dir``: also
     write every run's results folder to ``out_dir/METHOD/SEQ``; a non-empty one is refused
     before anything runs, unless ``overwrite`` (then it is replaced). Sequences and methods
     named twice (``7,07``; ``gicp,GICP``) run once.
@@ -154,8 +156,7 @@ def run_benchmark(
     meths = _unique(method_name(m) for m in parse_list(methods))
     if not seqs or not meths:
         raise EliotError("the benchmark needs at least one sequence and one method")
-    given = options_by_method(method_options or {})
-    options = {m: with_weights(m, given.get(m, {}), weights) for m in meths}  # refused now, not later
+    settings = resolve_many(meths, method_options, flags)  # refused now, not later
     if out_dir is not None and not overwrite:  # refuse now, not after the first methods ran
         for m in meths:
             for s in seqs:
@@ -166,7 +167,7 @@ def run_benchmark(
     summary: dict[str, dict[str, Any]] = {}
     configs: dict[str, Any] = {}
     for m in meths:
-        estimator = make_estimator(m, **options[m])
+        estimator = make_estimator(m, settings[m])
         configs[m] = estimator.config()
         runs, per_sequence[m] = [], {}
         total_ms, total_frames = 0.0, 0

@@ -34,6 +34,7 @@ import io
 import json
 import platform
 import shutil
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,7 +46,7 @@ from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text, make_temp_dir, replace_dir
 
-__all__ = ["OdometryResult", "check_results_dir", "output_frames", "write_results"]
+__all__ = ["OdometryResult", "RunConfig", "check_results_dir", "output_frames", "read_run_config", "write_results"]
 
 
 @dataclass
@@ -124,6 +125,40 @@ def output_frames(T_cam0_lidar: Any) -> dict[str, str]:
     """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``)."""
     kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if T_cam0_lidar is not None else "lidar (T_world_lidar)"
     return {"poses_kitti.txt": kitti, "poses_tum.txt": "lidar (T_world_lidar)", "poses.npy": "lidar (T_world_lidar)"}
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A results folder's ``config.yaml`` read back: what ran, on which frames."""
+
+    method: str  # the estimator's name
+    settings: dict[str, Any]  # its settings as recorded (the estimator's ``config()``)
+    sequence: str  # the dataset's sequence id ("" when it has none)
+    first_frame: int  # dataset index of the run's first frame
+    poses_kitti_frame: str | None  # "camera" or "lidar": the frame of poses_kitti.txt
+
+
+def read_run_config(data: Any, path: str | Path | None = None) -> RunConfig | None:
+    """``data`` (a loaded ``config.yaml``) as a :class:`RunConfig`, or ``None`` when it is not
+    a results folder's (it has no ``method`` section naming a method and no ``pipeline``
+    section). :class:`EliotError` (naming ``path``) for a results config with a malformed entry."""
+    if not isinstance(data, Mapping):
+        return None
+    method, dataset = data.get("method"), data.get("dataset")
+    if not (isinstance(method, Mapping) and isinstance(method.get("method"), str) and "pipeline" in data):
+        return None
+    dataset = dataset if isinstance(dataset, Mapping) else {}
+    first = dataset.get("first_frame", 0)
+    frame = data.get("poses_kitti_frame")
+    if not isinstance(first, int) or first < 0:
+        raise EliotError(f"results config: dataset.first_frame must be a frame index, got {first!r}", path=path)
+    return RunConfig(
+        method=method["method"],
+        settings={k: v for k, v in method.items() if k != "method"},
+        sequence=str(dataset.get("sequence") or ""),
+        first_frame=first,
+        poses_kitti_frame=frame if isinstance(frame, str) else None,
+    )
 
 
 def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
