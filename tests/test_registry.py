@@ -55,6 +55,7 @@ def test_resolve_many_gives_learned_flags_to_learned_methods_only(weights):
 def test_a_results_config_replays_its_run(tmp_path, weights):
     """The config.yaml of a results folder is a settings file: the same method, the same settings."""
     from eliot_lo.odometry.pipeline import OdometryPipeline
+    from eliot_lo.odometry.results import read_results
 
     from _helpers_street import street_drive
 
@@ -67,5 +68,7 @@ def test_a_results_config_replays_its_run(tmp_path, weights):
         again = resolve(None, out / "config.yaml")
         assert again == (name, cfg), method
         assert yaml.safe_load((out / "config.yaml").read_text())["method"]["method"] == name
+        folder = read_results(out)  # the typed reader of the same folder
+        assert (folder.run.method, folder.first_frame, folder.kitti_frame, folder.sequence) == (name, 0, "lidar", method)
     with pytest.raises(EliotError, match=r"config file is a run of method gicp, not kiss_icp"):
         resolve("kiss_icp", tmp_path / "gicp" / "config.yaml")

@@ -127,26 +127,15 @@ class _Estimate:
 
 
 def _results_folder(folder: Path) -> tuple[str, _Estimate] | None:
-    """``(sequence id, estimate)`` of an ``eliot odometry`` results folder, else ``None``."""
-    import yaml
-
-    from eliot_lo.errors import EliotError
+    """``(sequence id, estimate)`` of an ``eliot odometry`` results folder
+    (:func:`eliot_lo.odometry.results.read_results`), else ``None``."""
     from eliot_lo.io.kitti import sequence_name
+    from eliot_lo.odometry.results import read_results
 
-    poses = folder / "poses_kitti.txt"
-    if not poses.is_file():
+    found = read_results(folder)
+    if found is None:
         return None
-    config = folder / "config.yaml"
-    try:
-        cfg = yaml.safe_load(config.read_text(encoding="utf-8")) if config.is_file() else {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError):
-        raise EliotError("results folder: config.yaml cannot be read", path=config) from None
-    cfg = cfg if isinstance(cfg, dict) else {}
-    dataset = cfg.get("dataset") if isinstance(cfg.get("dataset"), dict) else {}
-    sid = sequence_name(str(dataset.get("sequence") or folder.name))
-    first = dataset.get("first_frame", 0)
-    frame = cfg.get("poses_kitti_frame")
-    return sid, _Estimate(poses, int(first) if isinstance(first, int) else 0, frame if isinstance(frame, str) else None)
+    return sequence_name(found.sequence), _Estimate(found.poses_kitti, found.first_frame, found.kitti_frame)
 
 
 def _estimate_files(folder: Path) -> dict[str, _Estimate]:

@@ -41,9 +41,9 @@ from eliot_lo.odometry.base import Estimator, as_scan
 from eliot_lo.odometry.results import (
     OdometryResult,
     check_results_dir,
-    jsonable,
     output_frames,
-    versions,
+    run_config,
+    run_metrics,
     write_results,
 )
 
@@ -244,9 +244,13 @@ class OdometryPipeline:
 
             sid = result.sequence or "seq"
             result.report = kitti_evaluate_lidar({sid: (result.gt_poses, poses, result.T_cam0_lidar)}, align="se3")
-        result.metrics = self._metrics(result)
+        result.metrics = run_metrics(result, batch_size=self.batch_size)
         if self.out_dir is not None:
-            result.config = self._config(result)
+            result.config = run_config(
+                result, method=self.estimator.config(), dataset=self.dataset, extra=self.run_config,
+                pipeline={"first_frame": self.start, "max_frames": self.num_frames, "batch_size": self.batch_size,
+                          "max_skipped": self.max_skipped},
+            )
             write_results(result, self.out_dir, overwrite=self.overwrite, plots=self.plots)
         return result
 
@@ -258,57 +262,3 @@ class OdometryPipeline:
             return None
         gt = np.asarray(gt, dtype=np.float64)
         return gt[self._frames()] if len(gt) >= self.start + self.num_frames else None
-
-    def _metrics(self, result: OdometryResult) -> dict[str, Any]:
-        """``metrics.json``: timing, and the KITTI metric when there is ground truth."""
-        metrics: dict[str, Any] = {
-            "method": self.estimator.name,
-            "frames": int(len(result.poses)),
-            "first_frame": self.start,
-            "skipped_frames": [self.start + int(k) for k in np.flatnonzero(result.skipped)],
-            "failed_frames": [self.start + int(k) for k in np.flatnonzero(result.failed_flags)],
-            "timing": {
-                "ms_per_frame": result.ms_per_frame,
-                "hz": result.hz,
-                "total_s": float(result.time_ms.sum() / 1000.0),
-                "batch_size": self.batch_size,
-            },
-        }
-        if result.report is not None:
-            report = result.report.to_dict()
-            (seq,) = report["sequences"].values()
-            metrics["kitti"] = report
-            metrics["summary"] = {
-                "t_rel": seq.get("t_rel"),
-                "r_rel": seq.get("r_rel"),
-                "segments": seq.get("segments", seq.get("num_segments")),
-                "ate_rmse": seq.get("ate_rmse"),
-                "ate_align": "se3",
-                "rpe_trans_rmse": (seq.get("rpe") or {}).get("trans_rmse"),
-                "rpe_rot_rmse": (seq.get("rpe") or {}).get("rot_rmse"),
-                "frame": result.kitti_frame,
-            }
-        return jsonable(metrics)
-
-    def _config(self, result: OdometryResult) -> dict[str, Any]:
-        """``config.yaml``: what ran, on what, with which settings."""
-        return {
-            "method": self.estimator.config(),
-            "dataset": {
-                "type": type(self.dataset).__name__,
-                "path": "" if self.dataset.path is None else str(self.dataset.path),
-                "sequence": result.sequence,
-                "first_frame": self.start,
-                "frames": self.num_frames,
-                "has_ground_truth": result.gt_poses is not None,
-            },
-            "pipeline": {
-                "first_frame": self.start, "max_frames": self.num_frames, "batch_size": self.batch_size,
-                "max_skipped": self.max_skipped,
-            },
-            "poses_kitti_frame": result.kitti_frame,
-            "output_frames": output_frames(result.T_cam0_lidar),
-            "versions": versions(),
-            **self.run_config,
-        }
-

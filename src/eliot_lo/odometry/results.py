@@ -1,7 +1,10 @@
-"""The results folder of one odometry run: :class:`OdometryResult` and :func:`write_results`.
+"""The results folder of one odometry run, both ways: its layout, :func:`write_results`
+and the typed reader :func:`read_results`.
 
-:class:`~eliot_lo.odometry.pipeline.OdometryPipeline` produces the result; this module only
-turns one into files (frames: ``T_world_lidar`` is the LiDAR frame of the first scan; the
+:class:`~eliot_lo.odometry.pipeline.OdometryPipeline` produces the :class:`OdometryResult`;
+this module decides what its files hold (:func:`run_metrics` for ``metrics.json``,
+:func:`run_config` for ``config.yaml``), writes them, and reads a folder back
+(:class:`ResultsFolder`, what ``eliot evaluate`` scores). Frames: ``T_world_lidar`` is the LiDAR frame of the first scan; the
 camera frame is KITTI's left grey camera, ``P = Tr T_world_lidar inv(Tr)``; the same data
 gives the same files however it is addressed: a KITTI root with ``--sequence``, the sequence
 folder or its ``velodyne/`` folder)::
@@ -46,7 +49,18 @@ from eliot_lo.core.geometry import inverse
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes, atomic_write_text, make_temp_dir, replace_dir
 
-__all__ = ["OdometryResult", "RunConfig", "check_results_dir", "output_frames", "read_run_config", "write_results"]
+__all__ = [
+    "OdometryResult",
+    "ResultsFolder",
+    "RunConfig",
+    "check_results_dir",
+    "output_frames",
+    "read_results",
+    "read_run_config",
+    "run_config",
+    "run_metrics",
+    "write_results",
+]
 
 
 @dataclass
@@ -161,6 +175,102 @@ def read_run_config(data: Any, path: str | Path | None = None) -> RunConfig | No
     )
 
 
+@dataclass(frozen=True)
+class ResultsFolder:
+    """A results folder read back by :func:`read_results`."""
+
+    path: Path
+    poses_kitti: Path  # poses_kitti.txt
+    run: RunConfig | None  # config.yaml, None when the folder has none
+
+    @property
+    def sequence(self) -> str:
+        """The run's sequence id, else the folder's name."""
+        return (self.run.sequence if self.run is not None else "") or self.path.name
+
+    @property
+    def first_frame(self) -> int:
+        return 0 if self.run is None else self.run.first_frame
+
+    @property
+    def kitti_frame(self) -> str | None:
+        return None if self.run is None else self.run.poses_kitti_frame
+
+
+def read_results(folder: str | Path) -> ResultsFolder | None:
+    """The results folder ``folder`` (one with ``poses_kitti.txt``), else ``None``.
+    :class:`EliotError` naming ``config.yaml`` when it is there but cannot be read."""
+    folder = Path(folder)
+    poses = folder / "poses_kitti.txt"
+    if not poses.is_file():
+        return None
+    config = folder / "config.yaml"
+    if not config.is_file():
+        return ResultsFolder(folder, poses, None)
+    try:
+        data = yaml.safe_load(config.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        raise EliotError("results folder: config.yaml cannot be read", path=config) from None
+    return ResultsFolder(folder, poses, read_run_config(data, path=config))
+
+
+def run_metrics(result: OdometryResult, *, batch_size: int) -> dict[str, Any]:
+    """``metrics.json`` of ``result``: timing, and the KITTI metric when there is ground truth."""
+    first = result.first_frame
+    metrics: dict[str, Any] = {
+        "method": result.method,
+        "frames": int(len(result.poses)),
+        "first_frame": first,
+        "skipped_frames": [first + int(k) for k in np.flatnonzero(result.skipped)],
+        "failed_frames": [first + int(k) for k in np.flatnonzero(result.failed_flags)],
+        "timing": {
+            "ms_per_frame": result.ms_per_frame,
+            "hz": result.hz,
+            "total_s": float(result.time_ms.sum() / 1000.0),
+            "batch_size": batch_size,
+        },
+    }
+    if result.report is not None:
+        report = result.report.to_dict()
+        (seq,) = report["sequences"].values()
+        metrics["kitti"] = report
+        metrics["summary"] = {
+            "t_rel": seq.get("t_rel"),
+            "r_rel": seq.get("r_rel"),
+            "segments": seq.get("segments", seq.get("num_segments")),
+            "ate_rmse": seq.get("ate_rmse"),
+            "ate_align": "se3",
+            "rpe_trans_rmse": (seq.get("rpe") or {}).get("trans_rmse"),
+            "rpe_rot_rmse": (seq.get("rpe") or {}).get("rot_rmse"),
+            "frame": result.kitti_frame,
+        }
+    return jsonable(metrics)
+
+
+def run_config(
+    result: OdometryResult, *, method: dict[str, Any], dataset: Any, pipeline: dict[str, Any], extra: dict[str, Any]
+) -> dict[str, Any]:
+    """``config.yaml`` of ``result``: what ran (``method``: the estimator's ``config()``), on
+    what (``dataset``, the frame range), with which ``pipeline`` settings, plus ``extra``
+    entries (e.g. the command line); read back by :func:`read_run_config`."""
+    return {
+        "method": method,
+        "dataset": {
+            "type": type(dataset).__name__,
+            "path": "" if dataset.path is None else str(dataset.path),
+            "sequence": result.sequence,
+            "first_frame": result.first_frame,
+            "frames": int(len(result.poses)),
+            "has_ground_truth": result.gt_poses is not None,
+        },
+        "pipeline": pipeline,
+        "poses_kitti_frame": result.kitti_frame,
+        "output_frames": output_frames(result.T_cam0_lidar),
+        "versions": versions(),
+        **extra,
+    }
+
+
 def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
     """Raise :class:`EliotError` unless ``path`` can become a results folder: it must not
     be a file, and an existing non-empty folder needs ``overwrite`` (it is then replaced)."""
@@ -214,7 +324,6 @@ def _write_into(out: Path, result: OdometryResult, *, plots: bool) -> None:
 
 
 def _plots(out: Path, result: OdometryResult) -> None:
-    from eliot_lo.core.metrics import kitti_sequence_errors
     from eliot_lo.io.kitti import devkit_frame
     from eliot_lo.plots import plot_error_curves, plot_trajectory
 
@@ -224,6 +333,6 @@ def _plots(out: Path, result: OdometryResult) -> None:
     plane = "xz" if result.T_cam0_lidar is not None else "xy"
     name, title = result.method, f"{result.method} {result.sequence}".strip()
     plot_trajectory(gt_eval, {name: est_eval}, out / "trajectory.png", plane=plane, title=title)
-    errs = kitti_sequence_errors(gt_eval, est_eval)
+    (errs,) = (s.errors for s in result.report.sequences.values())  # the run's own metric
     if errs.num_segments > 0:
         plot_error_curves({name: errs}, out / "errors.png", title=title)
