@@ -401,3 +401,25 @@ def test_learned_on_a_simulated_sequence(method, sim_root, weights):
     res = OdometryPipeline(seq, make_estimator(method, weights=weights), None, max_frames=8, progress=False).run()
     assert res.poses.shape == (8, 4, 4) and np.isfinite(res.poses).all()
     assert res.metrics["summary"]["ate_rmse"] is not None
+
+
+def test_pipeline_runs_a_frame_range_and_records_each_frame_from_its_outcome(drive):
+    """The pipeline's frames are one range, bounded once; the poses and flags of the result
+    are the estimator's outcomes, frame by frame (a scan of zeros is refused once, by the
+    estimator, and named with its frame)."""
+    from rich.console import Console
+
+    from eliot_lo.odometry.pipeline import OdometryPipeline
+
+    _, scans = drive
+    frames = list(scans[:5])
+    frames[3] = np.zeros((50, 4), dtype=np.float32)
+    est = make_estimator("gicp")
+    res = OdometryPipeline(frames, est, None, frames=range(1, 5), max_frames=3, progress=False,
+                           console=Console(quiet=True)).run()
+    assert len(res.poses) == 3 and res.first_frame == 1
+    assert res.skipped.tolist() == [False, False, True] and res.messages[2].startswith("frame 3: ")
+    np.testing.assert_array_equal(res.poses, np.stack(est.poses))
+    for bad in (range(0, 5, 2), range(4, 9), range(2, 2)):
+        with pytest.raises(EliotError, match="not a range within the dataset's 0:5"):
+            OdometryPipeline(frames, make_estimator("gicp"), None, frames=bad, progress=False)

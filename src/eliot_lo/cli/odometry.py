@@ -63,12 +63,11 @@ def odometry(
     key, settings = resolve(method, config, flags)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:
-        selection = frame_range(frames, len(dataset)) or range(len(dataset))
+        selection = frame_range(frames, len(dataset))
         with restoring_torch_threads():
             estimator = make_estimator(key, settings)
             pipe = OdometryPipeline(
-                dataset, estimator, out, start=selection.start,
-                max_frames=min(len(selection), max_frames or len(selection)), max_skipped=max_skipped,
+                dataset, estimator, out, frames=selection, max_frames=max_frames, max_skipped=max_skipped,
                 overwrite=overwrite, progress=progress, plots=plots, console=Console(stderr=True),
                 run_config={"command": {
                     "data": str(data), "method": key, "sequence": sequence, "topic": topic,

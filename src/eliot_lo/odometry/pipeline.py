@@ -8,9 +8,10 @@ timestamps, ground truth ``T_world_lidar`` and ``T_cam0_lidar``, the map of its 
 the devkit's camera frame, which scores the run and writes ``poses_kitti.txt``.
 
 A frame that cannot be read (the reader raises :class:`~eliot_lo.errors.EliotError` or
-``OSError``), that is not a plausible scan (:func:`~eliot_lo.odometry.base.as_scan`:
-coordinates beyond :data:`~eliot_lo.odometry.base.MAX_COORDINATE`, too few points) or that
-the method rejects is reported naming its file, skipped, and its pose carried forward by
+``OSError``), that is not a plausible scan (the estimator's check,
+:func:`~eliot_lo.odometry.base.as_scan`: coordinates beyond
+:data:`~eliot_lo.odometry.base.MAX_COORDINATE`, too few points) or that the method rejects
+is reported naming its file, skipped, and its pose carried forward by
 constant velocity (:meth:`Estimator.skip_frame`); it is flagged ``skipped`` in
 ``frames.csv`` and listed in ``metrics.json``. A registration that the method itself gave
 up on (small_gicp: too few inliers, a divergence; the constant-velocity guess is kept) is
@@ -37,7 +38,7 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import Dataset, as_dataset, location
-from eliot_lo.odometry.base import Estimator, as_scan
+from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.results import (
     OdometryResult,
     check_results_dir,
@@ -63,8 +64,9 @@ PROGRESS_PERIOD = 0.1  # seconds between progress bar redraws (outside the timed
 class OdometryPipeline:
     """Run ``estimator`` over ``dataset`` and write the results folder to ``out_dir``.
 
-    ``start``: first frame (index in the dataset); ``max_frames``: that many frames from
-    ``start`` at most. ``max_skipped``: the largest share of skipped frames (0..1) before the
+    ``frames``: the dataset frames to run (a ``range`` of step 1, e.g. from
+    :func:`eliot_lo.io.frames.parse_frames`; ``None``: all of them); ``max_frames``: that
+    many of them at most (the one place where the run's frames are bounded). ``max_skipped``: the largest share of skipped frames (0..1) before the
     run is given up as hopeless. ``batch_size > 1`` hands the estimator that many frames at a
     time when it has a batched mode (:attr:`Estimator.batched`, ELiOT); ``None`` takes the
     estimator's own setting (:attr:`Estimator.batch_size`). ``progress``: a rich progress bar
@@ -79,7 +81,7 @@ class OdometryPipeline:
         estimator: Estimator,
         out_dir: str | Path | None = None,
         *,
-        start: int = 0,
+        frames: range | None = None,
         max_frames: int | None = None,
         max_skipped: float = DEFAULT_MAX_SKIPPED,
         batch_size: int | None = None,
@@ -97,10 +99,11 @@ class OdometryPipeline:
         total = len(dataset)
         if total == 0:
             raise EliotError("the dataset has no frames", path=where)
-        if not 0 <= int(start) < total:
-            raise EliotError(f"first frame {start} is out of range: the dataset has frames 0..{total - 1}", path=where)
-        self.start = int(start)
-        n = total - self.start
+        frames = range(total) if frames is None else frames
+        if frames.step != 1 or len(frames) == 0 or frames.start < 0 or frames.stop > total:
+            raise EliotError(f"frames {frames.start}:{frames.stop} are not a range within the dataset's 0:{total}", path=where)
+        self.start = frames.start
+        n = len(frames)
         if max_frames is not None:
             if max_frames < 1:
                 raise EliotError(f"max_frames must be >= 1, got {max_frames}")
@@ -136,18 +139,21 @@ class OdometryPipeline:
         return t[self._frames()]
 
     def _read(self, i: int, messages: dict[int, str]) -> np.ndarray | None:
-        """Scan ``i`` of the run (dataset frame ``start + i``), or ``None`` (why: in ``messages``)."""
-        k = self.start + i
+        """Scan ``i`` of the run (dataset frame ``start + i``) as the dataset gives it (the
+        estimator validates it, :func:`~eliot_lo.odometry.base.as_scan`), or ``None`` when
+        it cannot be read (why: in ``messages``)."""
         try:
-            return as_scan(self.dataset[k], min_points=self.estimator.min_points, what=f"frame {k}")
+            return self.dataset[self.start + i]
         except (EliotError, OSError) as exc:
             self._skipped(i, exc, messages)
             return None
 
     def _skipped(self, i: int, exc: Exception, messages: dict[int, str]) -> None:
-        """Record and report why frame ``i`` of the run is skipped (naming its file)."""
+        """Record and report why frame ``i`` of the run is skipped (naming its file and,
+        for what the estimator refused, the frame)."""
         if isinstance(exc, EliotError) and exc.path is None:
-            exc = EliotError(exc.reason, path=self._where(self.start + i))
+            k = self.start + i
+            exc = EliotError(f"frame {k}: {exc.reason}", path=self._where(k))
         messages[i] = str(exc)
         self._report(i, messages[i])
 
@@ -201,6 +207,8 @@ class OdometryPipeline:
         )  # GIL while it draws, which cost ~10 ms of a 40 ms ELiOT frame when it ran meanwhile
         total_ms = 0.0
         drawn = 0.0
+        poses = np.zeros((n, 4, 4))
+        skipped = np.zeros(n, dtype=bool)
         with progress:
             task = progress.add_task(est.name, total=n, hz="")
             for i in range(0, n, step):
@@ -209,9 +217,11 @@ class OdometryPipeline:
                 t0 = time.perf_counter()
                 outcomes = est.register_many(frames, [float(stamps_before[k]) for k in ids])
                 dt = (time.perf_counter() - t0) * 1000.0
-                for k, outcome in zip(ids, outcomes):
+                for k, outcome in zip(ids, outcomes):  # each frame recorded from its outcome
                     time_ms[k] = dt / len(ids)
+                    poses[k] = outcome.pose
                     failed[k] = outcome.status == "failed"
+                    skipped[k] = outcome.status == "skipped"
                     if outcome.error is not None:
                         self._skipped(k, outcome.error, messages)
                 total_ms += dt
@@ -222,8 +232,6 @@ class OdometryPipeline:
                 if time.perf_counter() - drawn > PROGRESS_PERIOD or ids.stop == n:
                     progress.refresh()
                     drawn = time.perf_counter()
-        poses = np.stack(est.poses)
-        skipped = np.array(est.skipped, dtype=bool)
         registered = ~skipped & ~failed
         if registered.sum() < 2:  # the first registered frame only starts the trajectory
             raise EliotError(
