@@ -82,7 +82,7 @@ def test_simulate_attention_benchmark_bad_outputs(capsys, tmp_path, a_file):
     (tmp_path / "adir").mkdir()
     rc, err = run(capsys, "attention", tmp_path / "nodata", "-w", tmp_path / "w.safetensors", "-o", tmp_path / "adir")
     one_line_error(rc, err, "adir: --out: is a folder")
-    bench = ["benchmark", "--data", tmp_path / "nodata", "-s", "07", "-m", "gicp"]
+    bench = ["benchmark", tmp_path / "nodata", "-s", "07", "-m", "gicp"]
     rc, err = run(capsys, *bench, "--json", tmp_path / "adir")
     one_line_error(rc, err, "adir: --json: is a folder")
     rc, err = run(capsys, *bench, "--markdown", a_file / "t.md")
@@ -96,7 +96,7 @@ def test_benchmark_refuses_nonempty_results_before_running(capsys, tmp_path):
     stale.parent.mkdir(parents=True)
     stale.write_text("old\n")
     # a missing data root would be the next error: the results folder is checked first
-    rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
+    rc, err = run(capsys, "benchmark", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
     one_line_error(rc, err, f"{stale.parent}: results folder is not empty", "--overwrite")
     assert stale.read_text() == "old\n"
 

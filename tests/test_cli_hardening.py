@@ -105,7 +105,7 @@ def test_sigterm_removes_temporary_folder_and_exits_143(tmp_path, kitti_root, co
     if command == "odometry":
         patch, args = _WRITE_PHASE, ["odometry", kitti_root, "-s", "07", "-m", "gicp", "-o", out, "--no-progress"]
     elif command == "benchmark":
-        patch, args = _WRITE_PHASE, ["benchmark", "--data", kitti_root, "-s", "07", "-m", "gicp", "-o", out, "--no-progress"]
+        patch, args = _WRITE_PHASE, ["benchmark", kitti_root, "-s", "07", "-m", "gicp", "-o", out, "--no-progress"]
     elif command == "simulate":
         patch = """
         import eliot_lo.io.kitti as kitti
@@ -116,7 +116,7 @@ def test_sigterm_removes_temporary_folder_and_exits_143(tmp_path, kitti_root, co
                 kill_me()
         kitti.write_velodyne_bin = write_velodyne_bin
         """
-        args = ["simulate", "-o", out, "-t", "random", "--frames", "0:3", "--azimuth-bins", "64", "-q"]
+        args = ["simulate", "-o", out, "-t", "random", "--frames", "0:3", "--azimuth-bins", "64", "--no-progress"]
     else:  # training: Lightning turns an interrupt into sys.exit(1); the exit code must still say SIGTERM
         patch = """
         import eliot_lo.train.trainer as t
@@ -359,14 +359,14 @@ def test_benchmark_method_names_in_any_spelling_keep_flags_and_settings(capsys, 
     never reached the methods (and --device could miss ``--methods ELIOT``)."""
     (tmp_path / "bench.yaml").write_text("ELIOT:\n  seed: 3\nGICP:\n  max_iterations: 7\n")
     js = tmp_path / "b.json"
-    rc, _, err = run(capsys, "benchmark", "--data", kitti_root, "-s", "07", "-m", "ELIOT,gicp", "-w", tiny_eliot,
+    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "ELIOT,gicp", "-w", tiny_eliot,
                      "--device", "cpu", "-c", tmp_path / "bench.yaml", "--max-frames", "3", "--json", js, "--no-progress")
     assert rc == 0, err
     configs = json.loads(js.read_text())["settings"]["method_configs"]
     assert configs["eliot"]["device"] == "cpu" and configs["eliot"]["seed"] == 3
     assert configs["gicp"]["max_iterations"] == 7
     (tmp_path / "twice.yaml").write_text("gicp: {}\nGICP: {}\n")
-    rc, _, err = run(capsys, "benchmark", "--data", kitti_root, "-s", "07", "-m", "gicp", "-c", tmp_path / "twice.yaml")
+    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "gicp", "-c", tmp_path / "twice.yaml")
     assert rc == 2 and "given twice" in err and len(err.strip().splitlines()) == 1
 
 
@@ -407,7 +407,7 @@ def test_evaluate_reads_results_folders_of_shorter_runs(capsys, tmp_path, kitti_
 
 
 def test_evaluate_reads_a_benchmark_method_folder(capsys, tmp_path, kitti_root):
-    rc, _, err = run(capsys, "benchmark", "--data", kitti_root, "-s", "07", "-m", "gicp", "-o", tmp_path / "b",
+    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "gicp", "-o", tmp_path / "b",
                      "--no-progress")
     assert rc == 0, err
     rc, out, err = run(capsys, "evaluate", kitti_root, tmp_path / "b" / "gicp", "--json", tmp_path / "r.json")
@@ -457,7 +457,7 @@ def test_demo_help_and_frames_meaning(capsys, tmp_path):
     assert "adds 'eliot'" not in text and "--no-learned" in text and "shipped" in text
     assert "A:B" in text
     rc, _, err = run(capsys, "demo", "--out", tmp_path / "d", "--frames", "20")
-    one_line_error(rc, err, "--frames '20' must be a range A:B")
+    one_line_error(rc, err, "--frames: frame range '20' must look like A:B")
     folder = tmp_path / "scans"
     good_scans(folder, 6)
     rc, _, err = run(capsys, "odometry", folder, "-o", tmp_path / "r", "--frames", "2:5", "--no-progress")

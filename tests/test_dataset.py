@@ -16,9 +16,8 @@ from eliot_lo.io.dataset import (
     ScanDataset,
     as_dataset,
     location,
-    open_dataset,
-    open_sequences,
 )
+from eliot_lo.io.factory import open_dataset, open_sequences
 from eliot_lo.io.kitti import KittiSequence, read_poses
 from eliot_lo.io.rosbag import RosbagDataset, write_pointcloud2_bag
 from eliot_lo.io.scans import ScanFolder, write_pcd

@@ -173,7 +173,7 @@ def test_odometry_cli_bad_inputs(sim_root, tmp_path, capsys):
 def test_benchmark_cli_table_and_json(sim_root, tmp_path, capsys):
     js, md = tmp_path / "bench.json", tmp_path / "bench.md"
     # a method or sequence named twice runs once ("9" and "09" are one sequence)
-    code = main(["benchmark", "--data", str(sim_root), "--sequences", "9,09", "--methods", "gicp,icp_pt2pl,GICP",
+    code = main(["benchmark", str(sim_root), "--sequences", "9,09", "--methods", "gicp,icp_pt2pl,GICP",
                  "--json", str(js), "--markdown", str(md), "--no-progress"])
     assert code == 0
     printed = capsys.readouterr().out
@@ -194,7 +194,7 @@ def test_benchmark_cli_table_and_json(sim_root, tmp_path, capsys):
     real = learned.shipped_weights
     learned.shipped_weights = lambda: None  # an install without default weights
     try:
-        assert main(["benchmark", "--data", str(sim_root), "--sequences", "09", "--methods", "eliot"]) == 2
+        assert main(["benchmark", str(sim_root), "--sequences", "09", "--methods", "eliot"]) == 2
     finally:
         learned.shipped_weights = real
     assert "needs --weights" in capsys.readouterr().err

@@ -89,7 +89,7 @@ def test_bag_without_pointcloud2(tmp_path):
 def test_odometry_on_a_bag(tmp_path, version):
     """Scans of a known trajectory written to a bag, read back and registered with GICP."""
     from eliot_lo.odometry import make_estimator
-    from eliot_lo.io.dataset import open_dataset
+    from eliot_lo.io.factory import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
 
     poses, scans = street_drive(6)

@@ -568,7 +568,7 @@ def test_cli_simulate(tmp_path, capsys):
 
     out = tmp_path / "kitti"
     argv = ["simulate", "--out", str(out), "--trajectory", "random", "--frames", "0:4",
-            "--sequence", "9", "--azimuth-bins", "256", "--seed", "3", "--quiet"]
+            "--sequence", "9", "--azimuth-bins", "256", "--seed", "3", "--no-progress"]
     assert main(argv) == 0
     seq = KittiSequence(out, "09")
     assert len(seq) == 4 and seq.gt_poses.shape == (4, 4, 4)
@@ -611,7 +611,7 @@ def test_cli_labels_into_a_sequence_without_labels(tmp_path, capsys):
 
     out = tmp_path / "kitti"
     argv = ["simulate", "--out", str(out), "--trajectory", "random", "--frames", "0:2",
-            "--azimuth-bins", "128", "--quiet"]
+            "--azimuth-bins", "128", "--no-progress"]
     assert main(argv) == 0
     assert main(argv + ["--labels"]) == 2
     err = capsys.readouterr().err

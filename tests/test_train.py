@@ -17,7 +17,7 @@ from eliot_lo.core.geometry import (
     transform_points,
 )
 from eliot_lo.errors import EliotError
-from eliot_lo.io.dataset import open_sequences
+from eliot_lo.io.factory import open_sequences
 from eliot_lo.train.augment import PairAugmenter, perturb_p, perturb_q, point_noise, random_rigid_motion, yaw_pair
 from eliot_lo.train.config import AugmentConfig, OptimConfig, load_experiment_config
 from eliot_lo.train.data import (

@@ -8,7 +8,7 @@ line over both. torch's setting is restored when the command returns.
 
 Frames. ``--frames A:B`` means the same everywhere (``eliot simulate``, ``demo``,
 ``odometry``): frames A to B-1 of the sequence, either side may be left out (``100:``,
-``:50``); it is parsed by :func:`eliot_lo.sim.trajectory.parse_frames`. ``--max-frames N``
+``:50``); it is parsed by :func:`eliot_lo.io.frames.parse_frames`. ``--max-frames N``
 is the count ``0:N``.
 """
 
@@ -16,17 +16,25 @@ from __future__ import annotations
 
 from eliot_lo.errors import EliotError
 
-__all__ = ["frame_range"]
+__all__ = ["check_frames", "frame_range"]
 
 THREADS_HELP = "CPU threads per method (torch, small_gicp, KISS-ICP); 0: all cores. Default 1: never oversubscribes."
 FRAMES_HELP = "Frame range A:B (B exclusive; either side may be left out), as in eliot simulate."
+
+
+def check_frames(text: str | None) -> str | None:
+    """``--frames A:B`` checked for its form (integers, forward, not empty) before any work;
+    its bounds are checked where the sequence's length is known. ``None`` passes."""
+    if text is not None:
+        frame_range(text, 2**62)  # no sequence is that long: only the form is checked
+    return text
 
 
 def frame_range(text: str | None, num_frames: int | None) -> range | None:
     """``--frames A:B`` -> ``range`` within ``[0, num_frames)`` (``None`` passes)."""
     if text is None:
         return None
-    from eliot_lo.sim.trajectory import parse_frames
+    from eliot_lo.io.frames import parse_frames
 
     try:
         return parse_frames(text, num_frames, what="data")

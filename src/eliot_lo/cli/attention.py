@@ -27,7 +27,8 @@ def attention(
     """Render ELiOT's decoder attention for a pair of scans as a PNG (top view)."""
     from eliot_lo.cli._paths import check_output_file
     from eliot_lo.errors import EliotError
-    from eliot_lo.io.dataset import location, open_dataset
+    from eliot_lo.io.dataset import location
+    from eliot_lo.io.factory import open_dataset
     from eliot_lo.model.preprocess import prepare_scan
     from eliot_lo.model.serialization import load_weights
     from eliot_lo.odometry.attention import render_attention

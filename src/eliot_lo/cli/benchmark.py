@@ -1,4 +1,4 @@
-"""``eliot benchmark --data ROOT --sequences 07,08,09,10 --methods gicp,icp_pt2pt,...``.
+"""``eliot benchmark ROOT --sequences 07,08,09,10 --methods gicp,icp_pt2pt,...``.
 
 Every method on the same sequences in one run, on this machine, with the KITTI devkit
 metric: prints and saves the paper's Table II layout (per-sequence t_rel / r_rel, the pooled
@@ -16,7 +16,7 @@ from eliot_lo.cli._options import THREADS_HELP
 
 
 def benchmark(
-    data: Annotated[Path, typer.Option("--data", "-d", help="KITTI odometry root with ground truth.")],
+    data: Annotated[Path, typer.Argument(help="KITTI odometry root with ground truth.")],
     sequences: Annotated[str, typer.Option("--sequences", "-s", help="Comma-separated ids.")] = "07,08,09,10",
     methods: Annotated[
         str, typer.Option("--methods", "-m", help="Comma-separated: eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp, eliot_gicp.")

@@ -52,16 +52,16 @@ def demo(
     """Simulate a KITTI-like sequence, run odometry methods on it and print the comparison table."""
     from rich.console import Console
 
+    from eliot_lo.cli._options import check_frames
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
     from eliot_lo.odometry.registry import LEARNED_METHODS, RunFlags, method_name
     from eliot_lo.sim import load_trajectory, simulate_sequence
+    from eliot_lo.sim.trajectory import simulated_sequence_id
     from eliot_lo.threads import restoring_torch_threads
 
     check_output_dir(out, "--out")  # the demo replaces its own data/ and results/ in it
-    if ":" not in frames:
-        raise EliotError(f"--frames {frames!r} must be a range A:B (e.g. 0:250), as in eliot simulate")
     method_list = parse_list([method_name(m) for m in parse_list(methods)])  # the table's names, once each
     if learned is False:
         if weights is not None:
@@ -79,8 +79,8 @@ def demo(
         method_list += [m for m in LEARNED_METHODS if m not in method_list]
     console = Console()
     spec = trajectory
-    T_world_lidar, times = load_trajectory(spec, frames=frames, seed=seed)
-    seq = demo_sequence_id(spec)
+    T_world_lidar, times = load_trajectory(spec, frames=check_frames(frames), seed=seed)
+    seq = simulated_sequence_id(spec)
 
     data_root = out / "data"
     console.print(
@@ -106,9 +106,3 @@ def demo(
     atomic_write_text(out / "table.md", report.to_markdown())
     console.print(f"results in {out}/ (table.json, table.md, results/METHOD/{seq}/)")
 
-
-def demo_sequence_id(spec: str) -> str:
-    """The id of the simulated sequence: the KITTI id it follows (``7`` -> ``07``), else ``00``
-    (the rule of ``eliot simulate``)."""
-    text = str(spec).strip()
-    return f"{int(text):02d}" if text.isdigit() and len(text) <= 2 else "00"

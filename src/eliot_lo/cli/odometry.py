@@ -52,7 +52,7 @@ def odometry(
 
     from eliot_lo.cli._options import frame_range
     from eliot_lo.cli._paths import check_output_dir
-    from eliot_lo.io.dataset import open_dataset
+    from eliot_lo.io.factory import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
     from eliot_lo.odometry.registry import RunFlags, make_estimator, resolve
     from eliot_lo.threads import ODOMETRY_THREADS, restoring_torch_threads

@@ -13,6 +13,8 @@ from typing import Annotated
 
 import typer
 
+from eliot_lo.cli._options import FRAMES_HELP
+
 
 def simulate(
     out: Annotated[Path, typer.Option("--out", "-o", help="KITTI root to write (sequences/, poses/).")],
@@ -24,7 +26,7 @@ def simulate(
         typer.Option("--sequence", "-s", help="Output sequence id (default: the KITTI id, else 00)."),
     ] = None,
     frames: Annotated[
-        str | None, typer.Option("--frames", "-f", help="Frame range A:B of the trajectory (B exclusive).")
+        str | None, typer.Option("--frames", "-f", help=FRAMES_HELP)
     ] = None,
     seed: Annotated[int, typer.Option("--seed", help="World and noise seed.")] = 0,
     sensor: Annotated[
@@ -46,7 +48,7 @@ def simulate(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace an existing output sequence.")
     ] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
     threads: Annotated[
         int | None,
         typer.Option("--threads", min=0, help="Ray-casting threads; 0: all cores (default: every core, at most 8; same files for any)."),
@@ -55,21 +57,19 @@ def simulate(
     """Simulate a KITTI-like LiDAR sequence along a trajectory."""
     import time
 
+    from eliot_lo.cli._options import check_frames
     from eliot_lo.cli._paths import check_output_dir
-    from eliot_lo.errors import EliotError
     from eliot_lo.sim import load_trajectory, simulate_sequence
+    from eliot_lo.sim.trajectory import simulated_sequence_id
 
     check_output_dir(out, "--out")
-    if frames is not None and ":" not in frames:
-        raise EliotError(f"--frames {frames!r} must look like A:B")
-    T, times = load_trajectory(trajectory, frames=frames, seed=seed)
-    spec = trajectory.strip()
+    T, times = load_trajectory(trajectory, frames=check_frames(frames), seed=seed)
     if sequence is None:
-        sequence = f"{int(spec):02d}" if spec.isdigit() and len(spec) <= 2 else "00"
+        sequence = simulated_sequence_id(trajectory)
     start = time.perf_counter()
     path = simulate_sequence(
         out, sequence, T, times, sensor=sensor, azimuth_bins=azimuth_bins, seed=seed,
-        overwrite=overwrite, progress=not quiet, motion_distortion=motion_distortion or None,
+        overwrite=overwrite, progress=progress, motion_distortion=motion_distortion or None,
         moving_vehicles=moving_vehicles, labels=labels, threads=threads,
     )
     elapsed = time.perf_counter() - start

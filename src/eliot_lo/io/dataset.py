@@ -1,4 +1,4 @@
-"""Odometry datasets: the one contract every reader implements, and the one factory.
+"""Odometry datasets: the one contract every reader implements.
 
 A dataset is a sequence of LiDAR scans and what is known about them, as KISS-ICP's
 datasets carry their scans, timestamps, ground truth and ``apply_calibration``. The
@@ -27,9 +27,7 @@ what it knows; the rest has the documented defaults (a 10 Hz clock, no ground tr
 calibration, no per-scan file). Readers of other formats (a user's own) may subclass it or
 implement the members themselves.
 
-:func:`open_dataset` opens a path by what it is (KITTI root, sequence or ``velodyne``
-folder, bag, scan folder); :func:`open_sequences` opens the ground-truth sequences of a
-KITTI-layout root for training and the benchmark, every problem reported before any work.
+:mod:`eliot_lo.io.factory` opens a path as a dataset by what it is.
 :func:`as_dataset` takes a plain sequence of scans (a list of arrays) as an
 :class:`InMemoryDataset` and refuses an object that implements the contract in part.
 """
@@ -53,8 +51,6 @@ __all__ = [
     "ScanDataset",
     "as_dataset",
     "location",
-    "open_dataset",
-    "open_sequences",
 ]
 
 #: the members of the contract besides ``len`` and indexing
@@ -221,72 +217,3 @@ def as_dataset(obj: Any) -> Dataset:
             "(see eliot_lo.io.dataset; subclass ScanDataset for the defaults)"
         )
     return obj
-
-
-def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | None = None) -> ScanDataset:
-    """Open ``data`` as an odometry dataset, by what it is:
-
-    * a KITTI odometry root (has ``sequences/``) with ``sequence`` -> :class:`KittiSequence`;
-      a sequence folder ``ROOT/sequences/XX`` (has ``velodyne/``) and its ``velodyne/``
-      folder work without ``sequence`` and give the same dataset (calibration, ground truth);
-    * a ``.bag`` file or a ROS 2 bag folder (``metadata.yaml``) -> :class:`RosbagDataset`
-      (``topic``: the PointCloud2 topic, default the only one);
-    * a folder of ``.bin`` / ``.pcd`` / ``.ply`` scans -> :class:`ScanFolder`.
-    """
-    from eliot_lo.io.kitti import KittiSequence, list_sequences
-
-    path = Path(data)
-    if not path.exists():
-        raise EliotError("data not found", path=path)
-    if path.is_dir() and (path / "sequences").is_dir():
-        if sequence is None:
-            raise EliotError(
-                f"a KITTI root needs --sequence (has: {', '.join(list_sequences(path)) or 'none'})", path=path
-            )
-        return KittiSequence(path, sequence)
-    if path.is_dir() and (path / "velodyne").is_dir() and path.parent.name == "sequences":
-        return KittiSequence(path.parent.parent, sequence or path.name)
-    if path.is_dir() and path.name == "velodyne" and path.parent.parent.name == "sequences":
-        return KittiSequence(path.parent.parent.parent, sequence or path.parent.name)
-    if (path.is_file() and path.suffix in (".bag", ".db3", ".mcap")) or (path.is_dir() and (path / "metadata.yaml").is_file()):
-        from eliot_lo.io.rosbag import RosbagDataset
-
-        return RosbagDataset(path, topic)
-    if path.is_dir():
-        from eliot_lo.io.scans import ScanFolder
-
-        return ScanFolder(path)
-    raise EliotError("not a KITTI root, scan folder or bag (.bag file or ROS 2 bag folder)", path=path)
-
-
-def open_sequences(
-    root: str | Path, sequences: Sequence[str | int], *, what: str = "training", min_scans: int = 2
-) -> list[ScanDataset]:
-    """The sequences ``sequences`` of the KITTI-layout ``root``, each with ground truth.
-
-    Every problem is an :class:`EliotError` raised before any work starts, naming what the
-    sequences are for (``what``: training, validation, benchmark): a missing root or
-    ``sequences`` folder, an unknown sequence, fewer than ``min_scans`` scans, no
-    ground-truth poses (or a pose count that does not match the scans).
-    """
-    from eliot_lo.io.kitti import KittiSequence, sequence_name
-
-    root = Path(root).expanduser()
-    if not root.is_dir():
-        raise EliotError("data root not found", path=root)
-    if not (root / "sequences").is_dir():
-        raise EliotError("not a KITTI-layout data root (no 'sequences' folder)", path=root)
-    if not sequences:
-        raise EliotError(f"no {what} sequences configured", path=root)
-    out = []
-    for sid in sequences:
-        sid = sequence_name(sid)
-        if not (root / "sequences" / sid).is_dir():
-            raise EliotError(f"{what} sequence {sid} not found", path=root / "sequences" / sid)
-        seq = KittiSequence(root, sid)
-        if len(seq) < min_scans:
-            raise EliotError(f"{what} sequence {sid} has {len(seq)} scans; pairs need at least {min_scans}", path=seq.path)
-        if seq.gt_poses is None:
-            raise EliotError(f"{what} sequence {sid} has no ground-truth poses", path=seq.gt_poses_path)
-        out.append(seq)
-    return out

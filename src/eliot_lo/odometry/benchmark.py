@@ -147,7 +147,7 @@ def run_benchmark(
     named twice (``7,07``; ``gicp,GICP``) run once.
     """
     from eliot_lo.core.metrics import merge_reports
-    from eliot_lo.io.dataset import open_sequences
+    from eliot_lo.io.factory import open_sequences
     from eliot_lo.io.kitti import sequence_name
     from eliot_lo.odometry.pipeline import OdometryPipeline
     from eliot_lo.odometry.results import check_results_dir, versions

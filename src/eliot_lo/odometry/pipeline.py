@@ -2,7 +2,7 @@
 results folder (after KISS-ICP's ``OdometryPipeline``).
 
 The dataset is anything that keeps the contract of :mod:`eliot_lo.io.dataset` (the
-readers there, opened by :func:`eliot_lo.io.dataset.open_dataset`), or a plain sequence of
+readers there, opened by :func:`eliot_lo.io.factory.open_dataset`), or a plain sequence of
 scans (taken by :func:`~eliot_lo.io.dataset.as_dataset` as an in-memory dataset): scans,
 timestamps, ground truth ``T_world_lidar`` and ``T_cam0_lidar``, the map of its poses to
 the devkit's camera frame, which scores the run and writes ``poses_kitti.txt``.

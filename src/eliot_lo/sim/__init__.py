@@ -12,7 +12,7 @@ Embree (``embreex``) does the ray casting; see ``benchmarks/bench_simulator.py``
 from __future__ import annotations
 
 from eliot_lo.sim.config import SENSOR_PRESETS, SensorConfig, WorldConfig, ZoneConfig, load_sensor_config
-from eliot_lo.sim.trajectory import load_trajectory, parse_frames, random_drive
+from eliot_lo.sim.trajectory import load_trajectory, random_drive
 from eliot_lo.sim.writer import SequenceSimulator, semantic_kitti_labels, simulate_sequence
 
 __all__ = [
@@ -23,7 +23,6 @@ __all__ = [
     "ZoneConfig",
     "load_sensor_config",
     "load_trajectory",
-    "parse_frames",
     "random_drive",
     "semantic_kitti_labels",
     "simulate_sequence",

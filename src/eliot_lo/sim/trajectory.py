@@ -28,6 +28,7 @@ import numpy as np
 
 from eliot_lo.core.geometry import make_se3, rot_y, rot_z
 from eliot_lo.errors import EliotError
+from eliot_lo.io.frames import parse_frames
 
 __all__ = [
     "KITTI_GT_SEQUENCES",
@@ -35,11 +36,12 @@ __all__ = [
     "kitti_calib_00_02",
     "kitti_gt_root",
     "load_trajectory",
-    "parse_frames",
     "random_drive",
+    "simulated_sequence_id",
 ]
 
 KITTI_GT_SEQUENCES = tuple(f"{i:02d}" for i in range(11))
+#: frames of a random drive when no frame range is given
 RANDOM_DEFAULT_FRAMES = 1000
 
 #: KITTI odometry ground truth of 00-10 shipped with the package (``poses/XX.txt``,
@@ -64,51 +66,19 @@ def kitti_calib_00_02():
     return read_calib(path if path.is_file() else KITTI_GT_PACKAGE_DATA / "calib" / "00-02.txt")
 
 
-def parse_frames(frames, n: int | None, *, what: str = "trajectory") -> range:
-    """Normalise a frame selection to a ``range`` within ``[0, n)``.
+def _kitti_id(spec) -> str | None:
+    """The KITTI sequence id that ``spec`` names (digits: ``7``, ``"07"``, ``"007"`` -> ``"07"``,
+    by :func:`eliot_lo.io.kitti.sequence_name`), else ``None`` (a file, ``random``)."""
+    from eliot_lo.io.kitti import sequence_name
 
-    Accepts ``None`` (all), ``range`` (step allowed), ``slice``, ``(a, b)`` and ``"a:b"``
-    (either side may be empty). Raises :class:`EliotError` when it is out of bounds or empty.
-    ``n=None`` (unbounded, the random drive) requires an explicit end.
-    """
-    if frames is None:
-        if n is None:
-            return range(RANDOM_DEFAULT_FRAMES)
-        return range(n)
-    if isinstance(frames, str):
-        text = frames.strip()
-        parts = text.split(":")
-        if len(parts) != 2:
-            raise EliotError(f"frame range {frames!r} must look like A:B")
-        try:
-            a = int(parts[0]) if parts[0].strip() else None
-            b = int(parts[1]) if parts[1].strip() else None
-        except ValueError:
-            raise EliotError(f"frame range {frames!r} must look like A:B with integers") from None
-        frames = slice(a, b)
-    if isinstance(frames, tuple):
-        if len(frames) != 2:
-            raise EliotError(f"frame range {frames!r} must be (start, stop)")
-        frames = slice(*frames)
-    if isinstance(frames, slice):
-        start = 0 if frames.start is None else int(frames.start)
-        if frames.stop is None:
-            if n is None:
-                raise EliotError("a random drive needs the end of the frame range (A:B)")
-            stop = n
-        else:
-            stop = int(frames.stop)
-        frames = range(start, stop, 1 if frames.step is None else int(frames.step))
-    if not isinstance(frames, range):
-        raise EliotError(f"frames must be a range, slice, (start, stop) or 'A:B', got {frames!r}")
-    if frames.step <= 0:
-        raise EliotError(f"frame range {frames!r} must go forward")
-    if len(frames) == 0:
-        raise EliotError(f"frame range {frames.start}:{frames.stop} is empty")
-    if frames.start < 0 or (n is not None and frames[-1] >= n):
-        bound = "" if n is None else f" (the {what} has {n} frames, 0:{n})"
-        raise EliotError(f"frame range {frames.start}:{frames.stop} is out of bounds{bound}")
-    return frames
+    text = str(spec).strip()
+    return sequence_name(text) if text.isdigit() else None
+
+
+def simulated_sequence_id(spec) -> str:
+    """The id of a sequence simulated along trajectory ``spec``: the KITTI id it follows
+    (``"7"`` -> ``"07"``), else ``"00"`` (a random drive, a poses file)."""
+    return _kitti_id(spec) or "00"
 
 
 def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -121,12 +91,12 @@ def load_trajectory(spec, frames=None, seed: int = 0) -> tuple[np.ndarray, np.nd
 
     text = str(spec).strip()
     if text.lower() == "random":
-        sel = parse_frames(frames, None, what="random drive")
+        sel = parse_frames(range(RANDOM_DEFAULT_FRAMES) if frames is None else frames, None, what="random drive")
         T, t = random_drive(sel.stop, seed=seed)
         return T[sel.start : sel.stop : sel.step], t[sel.start : sel.stop : sel.step]
 
-    if text.isdigit() and len(text) <= 2:
-        seq = f"{int(text):02d}"
+    seq = _kitti_id(text)
+    if seq is not None:
         if seq not in KITTI_GT_SEQUENCES:
             raise EliotError(
                 f"unknown trajectory {spec!r}: KITTI ground truth exists for 00-10 only"

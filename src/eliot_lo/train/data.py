@@ -44,7 +44,8 @@ from torch.utils.data import Dataset as TorchDataset
 from eliot_lo.core.geometry import matrix_to_dual_quat, range_mask, relative
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
-from eliot_lo.io.dataset import Dataset, location, open_sequences
+from eliot_lo.io.dataset import Dataset, location
+from eliot_lo.io.factory import open_sequences
 from eliot_lo.model.preprocess import budget_options, prepare_scan
 from eliot_lo.train.augment import PairAugmenter
 from eliot_lo.train.config import ExperimentConfig
