@@ -6,7 +6,7 @@ with :func:`eliot_lo.odometry.benchmark.run_benchmark`):
 
 1. ``paper``: the paper's FPS-order pairing and regression head (model ``small``), equal
    loss weights;
-2. ``+balance``: the same with ``w_r = 10`` and lr 2e-4 (the issue's best regression recipe);
+2. ``+balance``: the same with ``w_r = 10`` and lr 2e-4 (the best regression recipe found);
 3. ``+flow``: kNN flow embedding + weighted-Kabsch head (correspondence loss on);
 4. ``+plane``: the point-to-plane head over the same correspondences;
 5. ``+refine``: a second correspondence pass (the shipped ``small_flow``);

@@ -1,4 +1,4 @@
-"""How much of the network's point budget lies above the ground (the learning issue's 3b).
+"""How much of the network's point budget lies above the ground (the ground-aware budget's question).
 
 A random budget over a LiDAR scan is dominated by the dense near-range ground rings, which
 look the same in P and Q whatever the motion. This script draws the budget of the shipped

@@ -1,4 +1,4 @@
-"""Does ELiOT register? The learning issue's bar on held-out simulated drives.
+"""Does ELiOT register? Its t_rel / r_rel on held-out simulated drives, against the constant predictors.
 
 Simulates (once; kept in ``--data``) held-out drives that no training preset uses:
 

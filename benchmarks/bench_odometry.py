@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, required=True, help="simulated KITTI root (created / filled if missing)")
     ap.add_argument("--sequences", default="07,08,09,10")
-    ap.add_argument("--frames", type=int, default=300, help="frames per sequence (>= 300 for the issue's table)")
+    ap.add_argument("--frames", type=int, default=300, help="frames per sequence")
     ap.add_argument("--start", type=int, default=0, help="first KITTI frame of each stretch")
     ap.add_argument("--azimuth-bins", type=int, default=None, help="columns per revolution (default: the HDL-64 preset's)")
     ap.add_argument("--seed", type=int, default=0)

@@ -6,7 +6,7 @@ reports: the share of the points in each class, the structure share (every class
 ground ones road, parking, sidewalk, other-ground, lane-marking, terrain, and but unlabeled /
 outlier) over all points and within ``--within`` m (horizontal range), and the points per
 scan. One column per sequence, one for all of them pooled, and SemanticKITTI's published
-shares (``config/semantic-kitti.yaml``, ``content``; the values of issue 12).
+shares (``config/semantic-kitti.yaml``, ``content``).
 
     # any labelled KITTI root (real SemanticKITTI too)
     python3 benchmarks/sim_class_stats.py --root /data/semantic_kitti --sequences 00,05 --step 10
@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-# SemanticKITTI's shares in percent (semantic-kitti.yaml "content", as issue 12 quotes them)
+# SemanticKITTI's shares in percent (semantic-kitti.yaml "content")
 SEMANTIC_KITTI_SHARES = {
     "road": 19.9, "sidewalk": 14.4, "terrain": 7.8, "parking": 1.5, "vegetation": 26.7,
     "building": 13.3, "fence": 7.2, "car": 4.1, "structure": 54.0,

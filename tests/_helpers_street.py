@@ -1,4 +1,4 @@
-"""The one synthetic street of the tests (issue 11, item 9), in three views:
+"""The one synthetic street of the tests, in three views:
 
 * :func:`street_world`: the world points of a straight street along +x: ground at z = -1.7,
   two 8 m facades at y = -9 / +9 with bays (so that motion along the street is observable),

@@ -87,5 +87,5 @@ def test_gicp_defaults_against_small_gicp_align_defaults(pairs):
             P.append(P[-1] @ guess)
         theirs.append(motion_errors(P, gt))
     ours, theirs = np.concatenate(ours).mean(axis=0), np.concatenate(theirs).mean(axis=0)
-    assert ours[1] <= 1.25 * theirs[1], (ours, theirs)  # rotation: the concern
+    assert ours[1] <= 1.25 * theirs[1], (ours, theirs)  # rotation: where 10 neighbours were reported better
     assert ours[0] <= 2.0 * theirs[0] + 1.0, (ours, theirs)  # translation, mm

@@ -9,7 +9,7 @@ own default, named here:
   :data:`ODOMETRY_THREADS`, one thread per method. One method never oversubscribes the cores
   of a machine that runs other work (OpenMP threads that wait on a busy core stall the whole
   pair), and every method of a comparison gets the same CPU
-  (``benchmarks/results/`` has the measurement);
+  (``benchmarks/results/odometry_threads.md``);
 * the simulator's ray casting (``eliot simulate``): :func:`raycast_threads`, every usable
   core up to :data:`MAX_RAYCAST_THREADS`; its output is the same bytes for any count.
 

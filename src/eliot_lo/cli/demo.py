@@ -1,4 +1,4 @@
-"""``eliot demo``: the whole pipeline on built-in data, in about a minute on a laptop CPU.
+"""``eliot demo``: the whole pipeline on built-in data, in a few minutes on a laptop CPU.
 
 1. simulate a KITTI-like 64-beam sequence along KITTI 07's real trajectory (the ground
    truth shipped with the package; ``--trajectory`` picks another), frames ``--frames A:B``

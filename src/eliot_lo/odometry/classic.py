@@ -36,29 +36,12 @@ Choices the paper leaves open, all settings of :class:`ClassicConfig`: the voxel
 normals/covariances (20), the iteration cap and convergence thresholds, the range crop, and
 the initial guess (constant velocity, as in KISS-ICP and small_gicp's odometry example).
 
-Tuning against small_gicp's own defaults. ``small_gicp.align(target, source)`` (raw points)
-uses the same voxel size (0.25 m), correspondence distance (1 m) and convergence thresholds,
-but 10 neighbours for the covariances and 20 iterations. Measured on simulated HDL-64 scans
-(1024 columns; ``eliot_lo.sim``), one thread:
-
-==========================  ===============================  ==================================
-setting                     156 pairs of 07/08/09/10 (40     simulated 07 frames 0-249 (the
-                            frames each), mean per-pair      demo): t_rel % / r_rel deg/100 m
-                            error, identity guess             / RPE rot deg
-==========================  ===============================  ==================================
-ours, 20 neighbours         4.5 mm / 0.019 deg               0.17 / 0.22 / 0.020
-15 neighbours               4.1 mm / 0.018 deg               0.25 / 0.28 / 0.023
-10 neighbours (= align())   4.0 mm / 0.021 deg               0.41 / 0.42 / 0.032
-``small_gicp.align()``      4.1 mm / 0.021 deg               -
-==========================  ===============================  ==================================
-
-20 iterations give the same results as 30 (every pair converges before 20); 30 stays as a
-cap. 20 neighbours halve the drift of 10 over a sequence at the same per-pair translation,
-so they stay the default. (On one real KITTI pair, 10 neighbours were reported better, 7.0
-vs 8.8 mm and 0.33 vs 0.68 deg; no real scans are available here to repeat that over a
-sequence: pass ``num_neighbors=10`` to use small_gicp's value.) ``tests/test_odometry_defaults.py``
-holds the defaults on a simulated pair with known motion. ICP point-to-plane keeps 20
-neighbours for its normals (10 give the same drift on simulated 07: 1.0 vs 0.97 % t_rel).
+Defaults against small_gicp's own: ``small_gicp.align(target, source)`` uses the same voxel
+size, correspondence distance and convergence thresholds, but 10 neighbours for the
+covariances and 20 iterations; 20 neighbours are the default here (less drift over a
+sequence at the same per-pair error) and 30 iterations a cap. The measurements are in
+``benchmarks/results/classic_defaults.md``; ``tests/test_odometry_defaults.py`` holds the
+defaults on a simulated pair with known motion.
 
 Scans that cannot be registered are refused with :class:`~eliot_lo.errors.EliotError`
 before they reach the backend (which would print a warning per point): fewer than

@@ -1,12 +1,13 @@
-"""Line counts (``wc -l``) of the files issue 11 ("one owner per idea") names, at two commits.
+"""Line counts (``wc -l``) of the run path's modules and of the owners split out of them,
+at two commits.
 
-    python benchmarks/issue11_footprint.py [--base b9e8ec8] [--head HEAD] [--markdown OUT]
+    python benchmarks/line_counts.py [--base b9e8ec8] [--head HEAD] [--markdown OUT]
 
-``--base`` defaults to b9e8ec8, the main the issue was filed against (2026-12-13). A file
-that one commit does not have counts as absent ("-"); a path that became a package
-(``core/metrics.py`` -> ``core/metrics/``) is counted as the sum of its modules. The new
-owners the issue asked for are listed after the named files, and the totals of ``src/`` and
-``tests/`` close the table. Reads git objects only (no checkout).
+``--base`` defaults to b9e8ec8 (2026-12-13). A file that one commit does not have counts as
+absent ("-"); a path that became a package (``core/metrics.py`` -> ``core/metrics/``) is
+counted as the sum of its modules. The owners split out (:data:`NEW`) are listed after the
+measured files (:data:`NAMED`), and the totals of ``src/`` and ``tests/`` close the table.
+Reads git objects only (no checkout).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PKG = "src/eliot_lo/"
 
-#: the files the issue names, in its order
+#: the measured files of the run path
 NAMED = [
     "odometry/pipeline.py", "odometry/benchmark.py", "train/module.py", "odometry/learned.py",
     "odometry/registry.py", "odometry/classic.py", "cli/odometry.py", "cli/benchmark.py",
@@ -27,7 +28,7 @@ NAMED = [
     "train/config.py", "train/data.py", "model/preprocess.py", "sim/world.py", "core/metrics",
 ]  # fmt: skip
 TESTS = ["tests/test_sim.py", "tests/test_model.py", "tests/test_odometry.py"]
-#: the owners issue 11 created
+#: the owners split out of them
 NEW = [
     "io/dataset.py", "io/text.py", "io/config.py", "odometry/results.py", "sim/route.py",
     "sim/ground.py", "sim/layout.py", "sim/templates.py", "sim/meshing.py", "sim/vehicles.py",
