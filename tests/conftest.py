@@ -1,4 +1,5 @@
-"""Shared fixtures: the real KITTI ground truth shipped with the package, and small random data."""
+"""Shared fixtures: the real KITTI ground truth and the ELiOT weights shipped with the package,
+and small random data."""
 
 from __future__ import annotations
 
@@ -15,6 +16,16 @@ def kitti_gt_root() -> Path:
 
     assert (KITTI_GT_PACKAGE_DATA / "poses" / "00.txt").is_file(), "KITTI ground truth missing from the package"
     return KITTI_GT_PACKAGE_DATA
+
+
+@pytest.fixture(scope="session")
+def shipped() -> Path:
+    """The package's default weights; a missing file is a packaging failure, not a skip."""
+    from eliot_lo.odometry.learned import shipped_weights
+
+    path = shipped_weights()
+    assert path is not None, "the shipped ELiOT weights are missing from the package"
+    return path
 
 
 @pytest.fixture

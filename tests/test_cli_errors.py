@@ -15,6 +15,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.kitti import write_poses
 from eliot_lo.io.scans import write_pcd
 
+from _helpers_cli import one_line_error
 from _helpers_odometry import tiny_weights
 from _helpers_street import street_drive
 
@@ -23,13 +24,6 @@ def run(capsys, *args) -> tuple[int, str]:
     rc = main([str(a) for a in args])
     err = capsys.readouterr().err
     return rc, err
-
-
-def one_line_error(rc: int, err: str, *needles: str) -> None:
-    assert rc == 2, err
-    assert err.startswith("eliot: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in err, err
 
 
 @pytest.fixture

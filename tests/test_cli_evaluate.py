@@ -14,6 +14,7 @@ from eliot_lo.cli import main
 from eliot_lo.core import geometry as g
 from eliot_lo.core import metrics as m
 from eliot_lo.io.kitti import read_poses, write_poses
+from _helpers_cli import kitti_root, run  # noqa: F401 (fixture)
 
 
 @pytest.fixture(scope="module")
@@ -176,3 +177,36 @@ def test_singular_estimate_pose_is_reported(tmp_path, capsys):
     write_poses(tmp_path / "est.txt", np.broadcast_to(np.eye(4), (3, 4, 4)))
     rc, _, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt")
     assert rc == 2 and "gt.txt:5: pose is singular" in err
+
+
+def test_evaluate_reads_results_folders_of_shorter_runs(capsys, tmp_path, kitti_root):
+    res = tmp_path / "res"
+    rc, out, err = run(capsys, "odometry", kitti_root, "-s", "07", "-o", res, "--max-frames", "8", "--no-progress")
+    assert rc == 0, err
+    rc, out, err = run(capsys, "evaluate", kitti_root, res, "--align", "se3", "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    assert "sequence 07: the estimate has 8 of the 12 ground-truth poses: scored frames 0-7 (the common prefix)" in out
+    data = json.loads((tmp_path / "r.json").read_text())
+    ours = json.loads((res / "metrics.json").read_text())["kitti"]["sequences"]["07"]
+    assert data["sequences"]["07"]["ate_rmse"] == pytest.approx(ours["ate_rmse"], rel=1e-9)
+    assert data["sequences"]["07"]["rpe"]["rot_rmse"] == pytest.approx(ours["rpe"]["rot_rmse"], rel=1e-9)
+    assert data["inputs"]["07"]["frames"] == [0, 8]
+    # a --frames A:B run is scored on frames A..B-1 of the ground truth
+    rc, _, err = run(capsys, "odometry", kitti_root, "-s", "07", "-o", tmp_path / "mid", "--frames", "3:10", "--no-progress")
+    assert rc == 0, err
+    rc, out, err = run(capsys, "evaluate", kitti_root / "poses" / "07.txt", tmp_path / "mid", "--align", "se3",
+                       "--json", tmp_path / "m.json")
+    assert rc == 0, err
+    assert "scored frames 3-9 (where the run started)" in out
+    mid = json.loads((tmp_path / "mid" / "metrics.json").read_text())["kitti"]["sequences"]["07"]
+    assert json.loads((tmp_path / "m.json").read_text())["sequences"]["07"]["ate_rmse"] == pytest.approx(mid["ate_rmse"], rel=1e-9)
+
+
+def test_evaluate_reads_a_benchmark_method_folder(capsys, tmp_path, kitti_root):
+    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "gicp", "-o", tmp_path / "b",
+                     "--no-progress")
+    assert rc == 0, err
+    rc, out, err = run(capsys, "evaluate", kitti_root, tmp_path / "b" / "gicp", "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    assert list(json.loads((tmp_path / "r.json").read_text())["sequences"]) == ["07"]
+    assert "ATE without alignment" in out

@@ -1,6 +1,7 @@
 """CLI smoke matrix (as evo's): ``eliot odometry`` over every input format the CLI opens x
-plain / config-file / learned settings. Each run must exit 0 and write one pose per scan,
-and the classic runs must track the known drive. The scans are one cheap structured world
+plain / config-file / learned settings. Each run must exit 0, write one pose per scan and
+record the settings it ran with (a config file's included), and the classic runs must track
+the known drive. The scans are one cheap structured world
 seen along a known trajectory (``street_drive``)."""
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from eliot_lo.cli import main
 from eliot_lo.io.kitti import read_poses
@@ -85,7 +87,13 @@ def test_odometry_cli_smoke(inputs, settings, drive, tmp_path, capsys, fmt, sett
     assert poses.shape == (N, 4, 4) and np.isfinite(poses).all()
     assert len(read_poses(out / "poses_kitti.txt")) == N
     assert len(np.loadtxt(out / "poses_tum.txt")) == N
-    assert (out / "config.yaml").is_file() and (out / "frames.csv").is_file()
+    assert (out / "frames.csv").is_file()
+    method = yaml.safe_load((out / "config.yaml").read_text())["method"]  # what ran, with which settings
+    assert method["method"] == setting.split("_")[0]
+    if setting == "gicp_config":  # the -c file's settings reached the method
+        assert (method["max_correspondence_distance"], method["num_neighbors"]) == (1.5, 15)
+    elif setting == "gicp":
+        assert (method["max_correspondence_distance"], method["num_neighbors"]) == (1.0, 20)
     if setting != "eliot":  # the classic runs track the known drive (the tiny ELiOT is untrained)
         truth = drive[0]
         np.testing.assert_allclose(poses[:, :3, 3], truth[:, :3, 3] - truth[0, :3, 3], atol=0.05)

@@ -5,7 +5,8 @@ import json
 import numpy as np
 
 from eliot_lo.cli import main
-from eliot_lo.odometry.learned import shipped_weights
+
+from _helpers_cli import good_scans, one_line_error, run
 
 
 def test_demo_writes_table_and_results(tmp_path, capsys):
@@ -13,10 +14,10 @@ def test_demo_writes_table_and_results(tmp_path, capsys):
     argv = ["demo", "--out", str(out), "--frames", "0:20", "--methods", "gicp", "--azimuth-bins", "256"]
     assert main(argv) == 0
     table = json.loads((out / "table.json").read_text())
-    methods = ["gicp"] + (["eliot", "eliot_gicp"] if shipped_weights() is not None else [])
+    methods = ["gicp", "eliot", "eliot_gicp"]  # the shipped weights add the learned methods
     assert table["methods"] == methods
-    (sid,) = table["sequences"]  # 07 when the KITTI ground truth is there, else 00 (a random drive)
-    assert sid in ("07", "00")
+    (sid,) = table["sequences"]  # the demo follows KITTI 07's ground truth (package data)
+    assert sid == "07"
     for m in methods:
         seq = table["per_sequence"][m][sid]
         assert seq["frames"] == 20 and seq["skipped"] == 0
@@ -33,3 +34,33 @@ def test_demo_writes_table_and_results(tmp_path, capsys):
     # running it again replaces its own outputs
     assert main(argv) == 0
     assert "error" not in capsys.readouterr().err.lower()
+
+
+def test_demo_labels_the_trajectory_it_follows(capsys, tmp_path, kitti_gt_root):
+    out = tmp_path / "demo"
+    rc, printed, err = run(capsys, "demo", "--out", out, "--frames", "0:12", "--methods", "gicp",
+                           "--azimuth-bins", "256", "--no-learned", "--trajectory", "07")
+    assert rc == 0, err
+    table = json.loads((out / "table.json").read_text())
+    assert table["sequences"] == ["07"] and table["methods"] == ["gicp"]
+    assert (out / "results" / "gicp" / "07" / "poses_kitti.txt").is_file()
+    assert (out / "data" / "sequences" / "07").is_dir() and not (out / "data" / "sequences" / "00").exists()
+    assert "sequence 07 along trajectory 07" in printed and "results/METHOD/07/" in printed
+
+
+def test_demo_help_and_frames_meaning(capsys, tmp_path):
+    rc, out, _ = run(capsys, "demo", "--help")
+    assert rc == 0
+    text = " ".join(out.split())
+    assert "adds 'eliot'" not in text and "--no-learned" in text and "shipped" in text
+    assert "A:B" in text
+    rc, _, err = run(capsys, "demo", "--out", tmp_path / "d", "--frames", "20")
+    one_line_error(rc, err, "--frames: frame range '20' must look like A:B")
+    folder = tmp_path / "scans"
+    good_scans(folder, 6)
+    rc, _, err = run(capsys, "odometry", folder, "-o", tmp_path / "r", "--frames", "2:5", "--no-progress")
+    assert rc == 0, err
+    rows = (tmp_path / "r" / "frames.csv").read_text().splitlines()[1:]
+    assert [r.split(",")[0] for r in rows] == ["2", "3", "4"]
+    rc, _, err = run(capsys, "odometry", folder, "-o", tmp_path / "r2", "--frames", "5", "--no-progress")
+    one_line_error(rc, err, "--frames: frame range '5' must look like A:B")

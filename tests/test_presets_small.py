@@ -7,7 +7,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 import yaml
 
@@ -20,7 +19,6 @@ from eliot_lo.train.config import load_experiment_config
 
 SMALL = Path(str(resources.files("eliot_lo.model").joinpath("presets", "small.yaml")))
 SIM_CPU = Path(str(resources.files("eliot_lo.train").joinpath("presets", "sim_cpu.yaml")))
-WEIGHTS = Path(str(resources.files("eliot_lo").joinpath("weights", "eliot_small_flow_sim_cpu.safetensors")))
 
 
 def _small_ref() -> str | Path:
@@ -63,14 +61,13 @@ def test_sim_cpu_flow_training_preset_validates_with_the_small_flow_model():
     assert cfg.loss.w_corr > 0 and "07" not in cfg.data.train_sequences
 
 
-@pytest.mark.skipif(not WEIGHTS.is_file(), reason="weights not exported yet")
-def test_shipped_weights_are_the_small_flow_model_and_register_two_simulated_scans():
+def test_shipped_weights_are_the_small_flow_model_and_register_two_simulated_scans(shipped):
     from eliot_lo.sim import SequenceSimulator
 
-    cfg = read_config(WEIGHTS)
+    cfg = read_config(shipped)
     assert cfg == load_model_config("small_flow")
-    assert WEIGHTS.stat().st_size < 8 * 2**20
-    model = load_weights(WEIGHTS)
+    assert shipped.stat().st_size < 8 * 2**20
+    model = load_weights(shipped)
     # 1 m straight ahead along +x
     T_world_lidar = np.stack([make_se3(t=[k * 1.0, 0.0, 0.0]) for k in range(2)])
     sim = SequenceSimulator(T_world_lidar, np.array([0.0, 0.1]), azimuth_bins=1024, seed=0)

@@ -72,3 +72,13 @@ def test_a_results_config_replays_its_run(tmp_path, weights):
         assert (folder.run.method, folder.first_frame, folder.kitti_frame, folder.sequence) == (name, 0, "lidar", method)
     with pytest.raises(EliotError, match=r"config file is a run of method gicp, not kiss_icp"):
         resolve("kiss_icp", tmp_path / "gicp" / "config.yaml")
+
+
+def test_one_method_table():
+    from eliot_lo.odometry.registry import LEARNED_METHODS, METHOD_TABLE, METHODS, make_estimator, method_name
+
+    assert METHODS == tuple(METHOD_TABLE) and LEARNED_METHODS == ("eliot", "eliot_gicp")
+    assert method_name(" Eliot-GICP ") == "eliot_gicp" and method_name("KISS-ICP") == "kiss_icp"
+    for name in ("icp_pt2pt", "icp_pt2pl", "gicp"):
+        est = make_estimator(name.upper())
+        assert est.name == name and est.cfg.registration == {"icp_pt2pt": "ICP", "icp_pt2pl": "PLANE_ICP"}.get(name, "GICP")

@@ -2,17 +2,10 @@
 
 from __future__ import annotations
 
-from importlib import resources
-from pathlib import Path
-
 import numpy as np
-import pytest
-import torch
 
 from eliot_lo.core import geometry as G
-from eliot_lo.errors import EliotError
 
-WEIGHTS = Path(str(resources.files("eliot_lo").joinpath("weights", "eliot_small_flow_sim_cpu.safetensors")))
 # what the sim_cpu_flow preset trains on (eliot_lo/train/presets/sim_cpu_flow.yaml)
 TRAINING = [("00", 800), ("05", 600), ("02", 600), ("06", 600), ("01", 400), ("03", 400), ("04", 271)]
 
@@ -25,8 +18,7 @@ def _mean_training_motion() -> np.ndarray:
     return G.mean_motion(np.concatenate(rel))
 
 
-@pytest.mark.skipif(not WEIGHTS.is_file(), reason="weights not exported yet")
-def test_shipped_weights_track_a_held_out_drive(tmp_path):
+def test_shipped_weights_track_a_held_out_drive(tmp_path, shipped):
     """Held-out simulated KITTI 09 (frames 0-139, ~117 m): the network's own frame-to-frame
     estimates (no constant-velocity prior, no ICP) beat the constant mean training motion's
     t_rel at least 5x, and their forward translation follows the truth (r > 0.9)."""
@@ -40,7 +32,7 @@ def test_shipped_weights_track_a_held_out_drive(tmp_path):
     mean = _mean_training_motion()
     simulate_sequence(tmp_path, "09", T_world, times, progress=False)
     seq = KittiSequence(tmp_path, "09")
-    est = make_estimator("eliot", weights=WEIGHTS)
+    est = make_estimator("eliot", weights=shipped)
     poses = np.stack([est.register_frame(seq[k]) for k in range(len(seq))])
     gt = seq.gt_poses
     rel_est, rel_gt = G.relative_motions(poses), G.relative_motions(gt)

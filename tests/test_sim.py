@@ -632,3 +632,14 @@ def test_gicp_registers_a_simulated_kitti_07_stretch(tmp_path, kitti_gt_root):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert module.main(["--out", str(tmp_path), "--frames", "300"]) == 0
+
+
+def test_one_id_rule_for_kitti_trajectories():
+    """A KITTI id is read by io.kitti.sequence_name's rule wherever it appears: the
+    trajectory, and the id of the sequence simulated along it."""
+    from eliot_lo.sim.trajectory import simulated_sequence_id
+
+    assert [simulated_sequence_id(s) for s in ("7", "07", "007", " 10 ", "random")] == ["07", "07", "07", "10", "00"]
+    np.testing.assert_array_equal(load_trajectory("007", frames="0:3")[0], load_trajectory("07", frames="0:3")[0])
+    with pytest.raises(EliotError, match="KITTI ground truth exists for 00-10 only"):
+        load_trajectory("011")

@@ -1,9 +1,7 @@
-"""Issue 10: the cases where the tool said "ok" and was wrong, or left debris behind.
-
-Signals (SIGTERM like SIGINT, exit 143, no temporary folder left), hopeless input (exit 2),
-absurd scans (rejected, one message, no backend flood), output paths checked up front, CPU
-threads, results folders in ``eliot evaluate``, the frames of the output poses, and the
-small interface lies (demo labels, ``--frames``, ATE labels, ``--version``).
+"""The ``eliot`` command line as a whole: signals (SIGTERM like SIGINT, exit 143, no
+temporary folder left), hopeless input (exit 2), absurd scans (rejected, one message, no
+backend flood), output paths checked up front, CPU threads and flags over config files,
+the frames of the output poses, and the labels of what is printed.
 """
 
 from __future__ import annotations
@@ -21,23 +19,8 @@ import yaml
 
 from eliot_lo.cli import main
 from eliot_lo.io.kitti import read_poses, write_velodyne_bin
-from eliot_lo.io.scans import write_pcd
 
-from _helpers_street import street_drive
-from _helpers_train import make_sequence
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    rc = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
-def one_line_error(rc: int, err: str, *needles: str) -> None:
-    assert rc == 2, err
-    assert err.startswith("eliot: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in err, err
+from _helpers_cli import good_scans, kitti_root, one_line_error, run  # noqa: F401 (fixture)
 
 
 def final_error(rc: int, err: str, *needles: str) -> None:
@@ -53,23 +36,7 @@ def hidden_leftovers(folder: Path) -> list[Path]:
     return [p for p in folder.rglob(".*") if ".tmp-" in p.name or ".old-" in p.name or p.name.endswith(".tmp")]
 
 
-@pytest.fixture(scope="module")
-def kitti_root(tmp_path_factory) -> Path:
-    """A 12-frame KITTI-layout sequence 07 (synthetic street, non-trivial Tr, ground truth)."""
-    return make_sequence(tmp_path_factory.mktemp("kitti"), "07", n_frames=12, points_per_scan=3000)
-
-
-def good_scans(folder: Path, n: int, *, step: int = 8) -> list[Path]:
-    _, scans = street_drive(n)
-    folder.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for k, s in enumerate(scans):
-        write_velodyne_bin(folder / f"{k:06d}.bin", s[::step])
-        paths.append(folder / f"{k:06d}.bin")
-    return paths
-
-
-# ------------------------------------------------------------------ 1. SIGTERM
+# ------------------------------------------------------------------ SIGTERM
 
 
 def _run_killed(tmp_path: Path, patch: str, args: list[str]) -> subprocess.CompletedProcess:
@@ -149,7 +116,7 @@ def test_sigterm_handler_is_restored_after_a_command(capsys):
     assert capsys.readouterr().out.strip() == "eliot-lo 0.1.0"
 
 
-# ------------------------------------------------------------------ 2. hopeless input
+# ------------------------------------------------------------------ hopeless input
 
 
 def test_every_frame_unreadable_is_exit_2(capsys, tmp_path):
@@ -198,7 +165,7 @@ def test_no_pair_registered_is_an_error(capsys, tmp_path):
     assert not (tmp_path / "res").exists()
 
 
-# ------------------------------------------------------------------ 3. absurd scans
+# ------------------------------------------------------------------ absurd scans
 
 
 def test_random_bytes_scan_is_rejected_without_backend_flood(capfd, tmp_path):
@@ -242,7 +209,7 @@ def test_as_scan_rejects_non_physical_coordinates():
     assert len(as_scan(pts)) == 19
 
 
-# ------------------------------------------------------------------ 4. output paths up front
+# ------------------------------------------------------------------ output paths up front
 
 
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc")
@@ -270,7 +237,7 @@ def test_late_write_failure_names_the_destination(monkeypatch, tmp_path):
     assert info.value.filename == str(tmp_path / "r.json") and info.value.errno == errno.ENOSPC
 
 
-# ------------------------------------------------------------------ 6. threads
+# ------------------------------------------------------------------ threads
 
 
 def test_threads_default_one_and_option(capsys, tmp_path):
@@ -328,7 +295,7 @@ def test_torch_threads_during_an_eliot_run_and_restored_after(capsys, tmp_path, 
         torch.set_num_threads(before)
 
 
-# ------------------------------------------------------------------ 7. one method table: names, flags, settings
+# ------------------------------------------------------------------ one method table: names, flags, settings
 
 
 @pytest.fixture(scope="module")
@@ -339,7 +306,7 @@ def tiny_eliot(tmp_path_factory) -> Path:
 
 
 def test_odometry_batch_size_of_a_config_file_is_kept_unless_the_flag_is_given(capsys, tmp_path, tiny_eliot):
-    """Bug: --batch-size (default 1) was always written over the -c file's batch_size."""
+    """--batch-size overrides the -c file's batch_size only when it is given."""
     folder = tmp_path / "scans"
     good_scans(folder, 3)
     (tmp_path / "eliot.yaml").write_text("batch_size: 2\nseed: 5\n")
@@ -370,53 +337,7 @@ def test_benchmark_method_names_in_any_spelling_keep_flags_and_settings(capsys, 
     assert rc == 2 and "given twice" in err and len(err.strip().splitlines()) == 1
 
 
-def test_one_method_table():
-    from eliot_lo.odometry.registry import LEARNED_METHODS, METHOD_TABLE, METHODS, make_estimator, method_name
-
-    assert METHODS == tuple(METHOD_TABLE) and LEARNED_METHODS == ("eliot", "eliot_gicp")
-    assert method_name(" Eliot-GICP ") == "eliot_gicp" and method_name("KISS-ICP") == "kiss_icp"
-    for name in ("icp_pt2pt", "icp_pt2pl", "gicp"):
-        est = make_estimator(name.upper())
-        assert est.name == name and est.cfg.registration == {"icp_pt2pt": "ICP", "icp_pt2pl": "PLANE_ICP"}.get(name, "GICP")
-
-
-# ------------------------------------------------------------------ 8. evaluate reads results folders
-
-
-def test_evaluate_reads_results_folders_of_shorter_runs(capsys, tmp_path, kitti_root):
-    res = tmp_path / "res"
-    rc, out, err = run(capsys, "odometry", kitti_root, "-s", "07", "-o", res, "--max-frames", "8", "--no-progress")
-    assert rc == 0, err
-    rc, out, err = run(capsys, "evaluate", kitti_root, res, "--align", "se3", "--json", tmp_path / "r.json")
-    assert rc == 0, err
-    assert "sequence 07: the estimate has 8 of the 12 ground-truth poses: scored frames 0-7 (the common prefix)" in out
-    data = json.loads((tmp_path / "r.json").read_text())
-    ours = json.loads((res / "metrics.json").read_text())["kitti"]["sequences"]["07"]
-    assert data["sequences"]["07"]["ate_rmse"] == pytest.approx(ours["ate_rmse"], rel=1e-9)
-    assert data["sequences"]["07"]["rpe"]["rot_rmse"] == pytest.approx(ours["rpe"]["rot_rmse"], rel=1e-9)
-    assert data["inputs"]["07"]["frames"] == [0, 8]
-    # a --frames A:B run is scored on frames A..B-1 of the ground truth
-    rc, _, err = run(capsys, "odometry", kitti_root, "-s", "07", "-o", tmp_path / "mid", "--frames", "3:10", "--no-progress")
-    assert rc == 0, err
-    rc, out, err = run(capsys, "evaluate", kitti_root / "poses" / "07.txt", tmp_path / "mid", "--align", "se3",
-                       "--json", tmp_path / "m.json")
-    assert rc == 0, err
-    assert "scored frames 3-9 (where the run started)" in out
-    mid = json.loads((tmp_path / "mid" / "metrics.json").read_text())["kitti"]["sequences"]["07"]
-    assert json.loads((tmp_path / "m.json").read_text())["sequences"]["07"]["ate_rmse"] == pytest.approx(mid["ate_rmse"], rel=1e-9)
-
-
-def test_evaluate_reads_a_benchmark_method_folder(capsys, tmp_path, kitti_root):
-    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "gicp", "-o", tmp_path / "b",
-                     "--no-progress")
-    assert rc == 0, err
-    rc, out, err = run(capsys, "evaluate", kitti_root, tmp_path / "b" / "gicp", "--json", tmp_path / "r.json")
-    assert rc == 0, err
-    assert list(json.loads((tmp_path / "r.json").read_text())["sequences"]) == ["07"]
-    assert "ATE without alignment" in out
-
-
-# ------------------------------------------------------------------ 9. frames of the output poses
+# ------------------------------------------------------------------ frames of the output poses
 
 
 def test_same_poses_files_however_the_sequence_is_addressed(capsys, tmp_path, kitti_root):
@@ -435,37 +356,7 @@ def test_same_poses_files_however_the_sequence_is_addressed(capsys, tmp_path, ki
         assert cfg["output_frames"]["poses_tum.txt"].startswith("lidar") and cfg["output_frames"]["poses.npy"].startswith("lidar")
 
 
-# ------------------------------------------------------------------ 10. small lies in the interface
-
-
-def test_demo_labels_the_trajectory_it_follows(capsys, tmp_path, kitti_gt_root):
-    out = tmp_path / "demo"
-    rc, printed, err = run(capsys, "demo", "--out", out, "--frames", "0:12", "--methods", "gicp",
-                           "--azimuth-bins", "256", "--no-learned", "--trajectory", "07")
-    assert rc == 0, err
-    table = json.loads((out / "table.json").read_text())
-    assert table["sequences"] == ["07"] and table["methods"] == ["gicp"]
-    assert (out / "results" / "gicp" / "07" / "poses_kitti.txt").is_file()
-    assert (out / "data" / "sequences" / "07").is_dir() and not (out / "data" / "sequences" / "00").exists()
-    assert "sequence 07 along trajectory 07" in printed and "results/METHOD/07/" in printed
-
-
-def test_demo_help_and_frames_meaning(capsys, tmp_path):
-    rc, out, _ = run(capsys, "demo", "--help")
-    assert rc == 0
-    text = " ".join(out.split())
-    assert "adds 'eliot'" not in text and "--no-learned" in text and "shipped" in text
-    assert "A:B" in text
-    rc, _, err = run(capsys, "demo", "--out", tmp_path / "d", "--frames", "20")
-    one_line_error(rc, err, "--frames: frame range '20' must look like A:B")
-    folder = tmp_path / "scans"
-    good_scans(folder, 6)
-    rc, _, err = run(capsys, "odometry", folder, "-o", tmp_path / "r", "--frames", "2:5", "--no-progress")
-    assert rc == 0, err
-    rows = (tmp_path / "r" / "frames.csv").read_text().splitlines()[1:]
-    assert [r.split(",")[0] for r in rows] == ["2", "3", "4"]
-    rc, _, err = run(capsys, "odometry", folder, "-o", tmp_path / "r2", "--frames", "5", "--no-progress")
-    one_line_error(rc, err, "--frames: frame range '5' must look like A:B")
+# ------------------------------------------------------------------ small lies in the interface
 
 
 def test_ate_is_labelled_with_its_alignment(capsys, tmp_path, kitti_root):
@@ -479,24 +370,3 @@ def test_ate_is_labelled_with_its_alignment(capsys, tmp_path, kitti_root):
     assert rc == 0 and "ATE after se3 Umeyama alignment" in out
 
 
-# ------------------------------------------------------------------ 12. plots
-
-
-def test_error_plot_axes_have_margins_and_sensible_ranges(kitti_gt_root):
-    from eliot_lo.core import geometry as g
-    from eliot_lo.core import metrics as m
-    from eliot_lo.plots import plot_error_curves
-
-    G = read_poses(kitti_gt_root / "poses" / "07.txt")[:200]  # one 100 m bin only
-    est = g.make_se3(g.rot_y(np.arange(len(G)) * 2e-5)) @ G
-    fig = plot_error_curves(m.kitti_sequence_errors(G, est))
-    for ax in fig.axes:
-        x0, x1 = ax.get_xlim()
-        y0, y1 = ax.get_ylim()
-        xs = np.concatenate([line.get_xdata() for line in ax.lines])
-        ys = np.concatenate([line.get_ydata() for line in ax.lines])
-        assert x0 == 0.0 and y0 == 0.0
-        assert x1 >= xs.max() + 7 and x1 - x0 >= 30  # not a 95-105 m axis
-        assert y1 >= 1.1 * ys.max()  # the curve does not run along the frame
-    length_ax = fig.axes[0]
-    assert length_ax.get_xlim() == (0.0, 200.0)
