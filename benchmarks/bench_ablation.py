@@ -6,7 +6,7 @@ with :func:`eliot_lo.odometry.benchmark.run_benchmark`):
 
 1. ``paper``: the paper's FPS-order pairing and regression head (model ``small``), equal
    loss weights;
-2. ``+balance``: the same with ``w_r = 10`` and lr 2e-4 (the issue's best regression recipe);
+2. ``+balance``: the same with ``w_r = 10`` and lr 2e-4 (the best regression recipe found);
 3. ``+flow``: kNN flow embedding + weighted-Kabsch head (correspondence loss on);
 4. ``+plane``: the point-to-plane head over the same correspondences;
 5. ``+refine``: a second correspondence pass (the shipped ``small_flow``);
@@ -57,6 +57,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
 
     results = {}
     for row in args.rows.split(","):
@@ -71,7 +72,7 @@ def main() -> None:
             print("[train]", " ".join(cmd), file=sys.stderr)
             subprocess.run(cmd, check=True)
         minutes = (time.perf_counter() - t0) / 60
-        table = run_benchmark(args.data, args.sequences, ["eliot"], weights=run / "model.safetensors",
+        table = run_benchmark(args.data, args.sequences, ["eliot"], flags=RunFlags(weights=run / "model.safetensors"),
                               progress=False)  # fmt: skip
         results[row] = {"train_minutes": minutes, "table": table.to_dict()}
         s = table.to_dict()["summary"]["eliot"]

@@ -15,6 +15,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.kitti import write_poses
 from eliot_lo.io.scans import write_pcd
 
+from _helpers_cli import one_line_error
 from _helpers_odometry import tiny_weights
 from _helpers_street import street_drive
 
@@ -23,13 +24,6 @@ def run(capsys, *args) -> tuple[int, str]:
     rc = main([str(a) for a in args])
     err = capsys.readouterr().err
     return rc, err
-
-
-def one_line_error(rc: int, err: str, *needles: str) -> None:
-    assert rc == 2, err
-    assert err.startswith("eliot: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
-    for needle in needles:
-        assert needle in err, err
 
 
 @pytest.fixture
@@ -82,7 +76,7 @@ def test_simulate_attention_benchmark_bad_outputs(capsys, tmp_path, a_file):
     (tmp_path / "adir").mkdir()
     rc, err = run(capsys, "attention", tmp_path / "nodata", "-w", tmp_path / "w.safetensors", "-o", tmp_path / "adir")
     one_line_error(rc, err, "adir: --out: is a folder")
-    bench = ["benchmark", "--data", tmp_path / "nodata", "-s", "07", "-m", "gicp"]
+    bench = ["benchmark", tmp_path / "nodata", "-s", "07", "-m", "gicp"]
     rc, err = run(capsys, *bench, "--json", tmp_path / "adir")
     one_line_error(rc, err, "adir: --json: is a folder")
     rc, err = run(capsys, *bench, "--markdown", a_file / "t.md")
@@ -96,7 +90,7 @@ def test_benchmark_refuses_nonempty_results_before_running(capsys, tmp_path):
     stale.parent.mkdir(parents=True)
     stale.write_text("old\n")
     # a missing data root would be the next error: the results folder is checked first
-    rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
+    rc, err = run(capsys, "benchmark", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
     one_line_error(rc, err, f"{tmp_path / 'res'}: --out: folder is not empty", "--overwrite")
     assert stale.read_text() == "old\n"
 
@@ -105,7 +99,7 @@ def test_benchmark_refuses_any_nonempty_out_without_overwrite(capsys, tmp_path):
     notes = tmp_path / "res" / "notes.txt"  # not a results folder of the run, still replaced by none
     notes.parent.mkdir()
     notes.write_text("mine\n")
-    rc, err = run(capsys, "benchmark", "--data", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
+    rc, err = run(capsys, "benchmark", tmp_path / "nodata", "-s", "7", "-m", "gicp", "-o", tmp_path / "res")
     one_line_error(rc, err, f"{notes.parent}: --out: folder is not empty", "--overwrite")
 
 

@@ -411,10 +411,32 @@ def test_hopeless_input_is_the_same_error_for_every_method(method, weights, tmp_
 
     for k in range(6):
         write_velodyne_bin(tmp_path / "scans" / f"{k:06d}.bin", np.zeros((1000, 4), np.float32))
-    extra = ["-w", str(weights)] if method in ("eliot", "eliot_gicp") else []
+    extra = ["-w", str(weights)] if method in ("eliot", "eliot_gicp", "eliot_kiss") else []
     rc = main(["odometry", str(tmp_path / "scans"), "-m", method, "-o", str(tmp_path / "res"), "--no-progress", *extra])
     err = capsys.readouterr().err.splitlines()
     assert rc == 2, err
     assert err[-1].startswith("eliot: error: ") and "frames could not be used" in err[-1], err
     assert "1 points after 0.25 m voxel downsampling, at least 100 needed" in err[-1]
     assert not (tmp_path / "res").exists()
+
+
+def test_pipeline_runs_a_frame_range_and_records_each_frame_from_its_outcome(drive):
+    """The pipeline's frames are one range, bounded once; the poses and flags of the result
+    are the estimator's outcomes, frame by frame (a scan of zeros is refused once, by the
+    estimator, and named with its frame)."""
+    from rich.console import Console
+
+    from eliot_lo.odometry.pipeline import OdometryPipeline
+
+    _, scans = drive
+    frames = list(scans[:5])
+    frames[3] = np.zeros((50, 4), dtype=np.float32)
+    est = make_estimator("gicp")
+    res = OdometryPipeline(frames, est, None, frames=range(1, 5), max_frames=3, progress=False,
+                           console=Console(quiet=True)).run()
+    assert len(res.poses) == 3 and res.first_frame == 1
+    assert res.skipped.tolist() == [False, False, True] and res.messages[2].startswith("frame 3: ")
+    np.testing.assert_array_equal(res.poses, np.stack(est.poses))
+    for bad in (range(0, 5, 2), range(4, 9), range(2, 2)):
+        with pytest.raises(EliotError, match="not a range within the dataset's 0:5"):
+            OdometryPipeline(frames, make_estimator("gicp"), None, frames=bad, progress=False)

@@ -20,7 +20,7 @@ from eliot_lo.sim import (
     random_drive,
     simulate_sequence,
 )
-from eliot_lo.sim.trajectory import KITTI_CALIB_00_02
+from eliot_lo.sim.trajectory import KITTI_GT_PACKAGE_DATA
 from eliot_lo.sim.surfaces import BUILDING, CAR, MOVING_CAR, ROAD, TERRAIN, VEGETATION
 
 
@@ -323,8 +323,7 @@ def test_layout_read_back_by_kitti_sequence(tmp_path):
     np.testing.assert_allclose(seq.timestamps, t, atol=1e-9)
     np.testing.assert_allclose(seq.gt_poses, T, atol=1e-9)
     calib = read_calib(path / "calib.txt")
-    ref = tmp_path / "ref.txt"
-    ref.write_text(KITTI_CALIB_00_02)
+    ref = KITTI_GT_PACKAGE_DATA / "calib" / "00-02.txt"
     np.testing.assert_allclose(calib.Tr, read_calib(ref).Tr, atol=1e-12)
     np.testing.assert_allclose(calib.P2, read_calib(ref).P2, atol=1e-9)
     pts = seq[3]
@@ -342,10 +341,6 @@ def test_builtin_calibration_is_kittis(kitti_gt_root):
     from eliot_lo.sim.trajectory import kitti_calib_00_02
 
     np.testing.assert_array_equal(kitti_calib_00_02().Tr, real.Tr)
-    text = (kitti_gt_root / "calib" / "00-02.txt").read_text()
-    assert [ln.split() for ln in text.splitlines() if ln.strip()] == [
-        ln.split() for ln in KITTI_CALIB_00_02.splitlines()
-    ]
 
 
 def test_kitti_trajectory_converted_to_the_lidar_frame(kitti_gt_root):
@@ -478,7 +473,7 @@ def test_non_rigid_pose_names_the_file_line(tmp_path):
 def test_builtin_calibration_without_data_writes_nothing(tmp_path, monkeypatch):
     import tempfile
 
-    from eliot_lo.io.kitti import parse_calib
+    from eliot_lo.io.kitti import read_calib
     from eliot_lo.sim.trajectory import kitti_calib_00_02
 
     monkeypatch.setenv("ELIOT_KITTI_GT", str(tmp_path / "none"))
@@ -488,7 +483,7 @@ def test_builtin_calibration_without_data_writes_nothing(tmp_path, monkeypatch):
 
     monkeypatch.setattr(tempfile, "mkdtemp", refuse)
     monkeypatch.setattr(tempfile, "mkstemp", refuse)
-    np.testing.assert_array_equal(kitti_calib_00_02().Tr, parse_calib(KITTI_CALIB_00_02).Tr)
+    np.testing.assert_array_equal(kitti_calib_00_02().Tr, read_calib(KITTI_GT_PACKAGE_DATA / "calib" / "00-02.txt").Tr)
 
 
 def test_poses_file_trajectory_and_frame_ranges(tmp_path):
@@ -573,7 +568,7 @@ def test_cli_simulate(tmp_path, capsys):
 
     out = tmp_path / "kitti"
     argv = ["simulate", "--out", str(out), "--trajectory", "random", "--frames", "0:4",
-            "--sequence", "9", "--azimuth-bins", "256", "--seed", "3", "--quiet"]
+            "--sequence", "9", "--azimuth-bins", "256", "--seed", "3", "--no-progress"]
     assert main(argv) == 0
     seq = KittiSequence(out, "09")
     assert len(seq) == 4 and seq.gt_poses.shape == (4, 4, 4)
@@ -616,7 +611,7 @@ def test_cli_labels_into_a_sequence_without_labels(tmp_path, capsys):
 
     out = tmp_path / "kitti"
     argv = ["simulate", "--out", str(out), "--trajectory", "random", "--frames", "0:2",
-            "--azimuth-bins", "128", "--quiet"]
+            "--azimuth-bins", "128", "--no-progress"]
     assert main(argv) == 0
     assert main(argv + ["--labels"]) == 2
     err = capsys.readouterr().err
@@ -637,3 +632,14 @@ def test_gicp_registers_a_simulated_kitti_07_stretch(tmp_path, kitti_gt_root):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert module.main(["--out", str(tmp_path), "--frames", "300"]) == 0
+
+
+def test_one_id_rule_for_kitti_trajectories():
+    """A KITTI id is read by io.kitti.sequence_name's rule wherever it appears: the
+    trajectory, and the id of the sequence simulated along it."""
+    from eliot_lo.sim.trajectory import simulated_sequence_id
+
+    assert [simulated_sequence_id(s) for s in ("7", "07", "007", " 10 ", "random")] == ["07", "07", "07", "10", "00"]
+    np.testing.assert_array_equal(load_trajectory("007", frames="0:3")[0], load_trajectory("07", frames="0:3")[0])
+    with pytest.raises(EliotError, match="KITTI ground truth exists for 00-10 only"):
+        load_trajectory("011")

@@ -1,4 +1,4 @@
-"""``eliot benchmark --data ROOT --sequences 07,08,09,10 --methods gicp,icp_pt2pt,...``.
+"""``eliot benchmark ROOT --sequences 07,08,09,10 --methods gicp,icp_pt2pt,...``.
 
 Every method on the same sequences in one run, on this machine, with the KITTI devkit
 metric: prints and saves the paper's Table II layout (per-sequence t_rel / r_rel, the pooled
@@ -16,7 +16,7 @@ from eliot_lo.cli._options import THREADS_HELP
 
 
 def benchmark(
-    data: Annotated[Path, typer.Option("--data", "-d", help="KITTI odometry root with ground truth.")],
+    data: Annotated[Path, typer.Argument(help="KITTI odometry root with ground truth.")],
     sequences: Annotated[str, typer.Option("--sequences", "-s", help="Comma-separated ids.")] = "07,08,09,10",
     methods: Annotated[
         str, typer.Option("--methods", "-m", help="Comma-separated: eliot, icp_pt2pt, icp_pt2pl, gicp, kiss_icp, eliot_gicp, eliot_kiss.")
@@ -37,28 +37,19 @@ def benchmark(
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
     from eliot_lo.cli._paths import check_output_dir, check_output_file
-    from eliot_lo.odometry.benchmark import parse_list, run_benchmark
-    from eliot_lo.odometry.registry import METHOD_TABLE, load_method_options, method_name, options_by_method
+    from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
+    from eliot_lo.threads import restoring_torch_threads
 
     check_output_file(json_path, "--json", inputs=[data, config, weights])
     check_output_file(markdown, "--markdown", inputs=[data, config, weights])
     check_output_dir(out, "--out", overwrite=overwrite, inputs=[data, config, weights])
-    options = options_by_method(load_method_options(config), path=config) if config is not None else {}
-    names = [method_name(m) for m in parse_list(methods)]
-    learned = [m for m in names if METHOD_TABLE[m].learned]
-    if device is not None:
-        for m in learned:
-            options.setdefault(m, {})["device"] = device
-    n_threads = resolve_threads(threads)
-    for m in names:
-        options[m] = method_thread_options(m, n_threads, options.get(m, {}), override=threads is not None)
     console = Console(stderr=True)
-    with torch_threads(n_threads, needed=bool(learned)):
+    with restoring_torch_threads():
         report = run_benchmark(
-            data, sequences, methods, weights=weights, max_frames=max_frames, method_options=options,
-            out_dir=out, overwrite=overwrite, progress=progress, console=console,
+            data, sequences, methods, method_options=config, flags=RunFlags(weights=weights, device=device, threads=threads),
+            max_frames=max_frames, out_dir=out, overwrite=overwrite, progress=progress, console=console,
         )
     out = Console()
     if not out.is_terminal:  # a file or a pipe: do not squeeze the table into 80 columns

@@ -1,7 +1,7 @@
-"""``eliot demo``: the whole pipeline on built-in data, in about a minute on a laptop CPU.
+"""``eliot demo``: the whole pipeline on built-in data, in a few minutes on a laptop CPU.
 
-1. simulate a KITTI-like 64-beam sequence along KITTI 07's real trajectory (or a random
-   drive when the KITTI ground truth is not next to the checkout), frames ``--frames A:B``
+1. simulate a KITTI-like 64-beam sequence along KITTI 07's real trajectory (the ground
+   truth shipped with the package; ``--trajectory`` picks another), frames ``--frames A:B``
    of it (the same meaning as in ``eliot simulate``);
 2. run every selected odometry method over it, frame by frame, with the same pipeline as
    ``eliot odometry``, plus ELiOT (``eliot``, ``eliot_gicp``, ``eliot_kiss``) with ``--weights`` or the
@@ -28,8 +28,8 @@ DEFAULT_METHODS = "gicp,icp_pt2pl,icp_pt2pt,kiss_icp"
 def demo(
     out: Annotated[Path, typer.Option(help="Folder for the simulated data and all results.")] = Path("eliot_demo"),
     trajectory: Annotated[
-        str, typer.Option(help="KITTI ground-truth id 00-10, a poses file, 'random', or 'auto' (07, else random).")
-    ] = "auto",
+        str, typer.Option(help="KITTI ground-truth id 00-10, a poses file, or 'random'.")
+    ] = "07",
     frames: Annotated[
         str, typer.Option(help="Frame range A:B of the trajectory to simulate, as in eliot simulate (~160 frames for 100 m segments).")
     ] = "0:250",
@@ -52,16 +52,16 @@ def demo(
     """Simulate a KITTI-like sequence, run odometry methods on it and print the comparison table."""
     from rich.console import Console
 
-    from eliot_lo.cli._options import method_thread_options, resolve_threads, torch_threads
+    from eliot_lo.cli._options import check_frames
     from eliot_lo.cli._paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
-    from eliot_lo.odometry.registry import LEARNED_METHODS, method_name
+    from eliot_lo.odometry.registry import LEARNED_METHODS, RunFlags, method_name
     from eliot_lo.sim import load_trajectory, simulate_sequence
+    from eliot_lo.sim.trajectory import simulated_sequence_id
+    from eliot_lo.threads import restoring_torch_threads
 
     check_output_dir(out, "--out")  # the demo replaces its own data/ and results/ in it
-    if ":" not in frames:
-        raise EliotError(f"--frames {frames!r} must be a range A:B (e.g. 0:250), as in eliot simulate")
     method_list = parse_list([method_name(m) for m in parse_list(methods)])  # the table's names, once each
     if learned is False:
         if weights is not None:
@@ -79,16 +79,8 @@ def demo(
         method_list += [m for m in LEARNED_METHODS if m not in method_list]
     console = Console()
     spec = trajectory
-    if spec == "auto":
-        try:
-            T_world_lidar, times = load_trajectory("07", frames=frames)
-            spec = "07"
-        except EliotError:
-            T_world_lidar, times = load_trajectory("random", frames=frames, seed=seed)
-            spec = "random"
-    else:
-        T_world_lidar, times = load_trajectory(spec, frames=frames, seed=seed)
-    seq = demo_sequence_id(spec)
+    T_world_lidar, times = load_trajectory(spec, frames=check_frames(frames), seed=seed)
+    seq = simulated_sequence_id(spec)
 
     data_root = out / "data"
     console.print(
@@ -100,11 +92,9 @@ def demo(
     )
 
     console.print(f"[bold]2/3[/] running {', '.join(method_list)}" + (f" (ELiOT weights: {weights})" if learned else ""))
-    n_threads = resolve_threads(threads)
-    options = {m: method_thread_options(m, n_threads, {}, override=True) for m in method_list}
-    with torch_threads(n_threads, needed=learned):
+    with restoring_torch_threads():
         report = run_benchmark(
-            data_root, [seq], method_list, weights=weights, method_options=options, out_dir=out / "results",
+            data_root, [seq], method_list, flags=RunFlags(weights=weights, threads=threads), out_dir=out / "results",
             overwrite=True, progress=True, console=console,
         )
 
@@ -116,9 +106,3 @@ def demo(
     atomic_write_text(out / "table.md", report.to_markdown())
     console.print(f"results in {out}/ (table.json, table.md, results/METHOD/{seq}/)")
 
-
-def demo_sequence_id(spec: str) -> str:
-    """The id of the simulated sequence: the KITTI id it follows (``7`` -> ``07``), else ``00``
-    (the rule of ``eliot simulate``)."""
-    text = str(spec).strip()
-    return f"{int(text):02d}" if text.isdigit() and len(text) <= 2 else "00"
