@@ -133,7 +133,7 @@ def test_shorter_estimate_file_needs_its_frames_longer_is_an_error(tmp_path, cap
     results = tmp_path / "res"  # a results folder's poses file says where it starts
     results.mkdir()
     shutil.copy(tmp_path / "est.txt", results / "poses_kitti.txt")
-    (results / "config.yaml").write_text("dataset:\n  sequence: '00'\n  first_frame: 1\n")
+    (results / "config.yaml").write_text("method: {method: gicp}\npipeline: {}\ndataset:\n  sequence: '00'\n  first_frame: 1\n")
     rc, out, err = run_cli(capsys, tmp_path / "gt.txt", results / "poses_kitti.txt", "--align", "se3", "--json", tmp_path / "r.json")
     assert rc == 0, err
     assert json.loads((tmp_path / "r.json").read_text())["inputs"]["gt"]["frames"] == [1, 5]

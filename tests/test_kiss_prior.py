@@ -192,9 +192,12 @@ def test_config_round_trip(tmp_path, weights):
             make_estimator("eliot_kiss", weights=weights, **bad)
 
 
-def test_every_command_gives_both_parts_their_threads():
-    from eliot_lo.cli._options import method_thread_options
+def test_every_command_gives_both_parts_their_threads(tmp_path):
+    from eliot_lo.odometry.registry import RunFlags, resolve
 
-    assert method_thread_options("eliot_kiss", 2, {}, override=True) == {"num_threads": 2, "kiss": {"max_num_threads": 2}}
-    kept = method_thread_options("eliot_kiss", 2, {"kiss": {"max_num_threads": 1}}, override=False)
-    assert kept == {"num_threads": 2, "kiss": {"max_num_threads": 1}}
+    weights = tiny_weights(tmp_path / "tiny.safetensors")
+    _, cfg = resolve("eliot_kiss", None, RunFlags(weights=weights, threads=2))
+    assert cfg.num_threads == 2 and cfg.kiss.max_num_threads == 2
+    (tmp_path / "k.yaml").write_text("kiss: {max_num_threads: 1}\n")
+    _, kept = resolve("eliot_kiss", tmp_path / "k.yaml", RunFlags(weights=weights))
+    assert kept.kiss.max_num_threads == 1  # without the flag the file's count stays

@@ -45,16 +45,16 @@ def test_a_runs_config_yaml_replays_the_run(capsys, tmp_path, scans, method):
     assert b["method"] == a["method"]  # the same method with the same settings
     np.testing.assert_allclose(np.load(tmp_path / "b" / "poses.npy"), np.load(tmp_path / "a" / "poses.npy"), atol=1e-6)
     rc, err = odometry(capsys, scans, tmp_path / "c", "--config", tmp_path / "a" / "config.yaml", "-m", "gicp")
-    assert rc == 2 and f"the settings of method {method}, not gicp: pass --method {method}" in err, err
+    assert rc == 2 and err.count("\n") == 1 and f"the config file is a run of method {method}, not gicp" in err, err
 
 
-def test_a_settings_file_may_name_its_method(capsys, tmp_path, scans):
+def test_a_settings_file_with_a_method_key_is_one_line_error(capsys, tmp_path, scans):
+    """A method's settings file holds its settings; a ``method:`` key that is not a results
+    folder's is refused in one line (no traceback)."""
     (tmp_path / "s.yaml").write_text("method: GICP\nmax_iterations: 7\n")
     rc, err = odometry(capsys, scans, tmp_path / "a", "--config", tmp_path / "s.yaml")
+    assert rc == 2 and err.count("\n") == 1 and "method" in err and "Traceback" not in err, err
+    (tmp_path / "t.yaml").write_text("max_iterations: 7\n")
+    rc, err = odometry(capsys, scans, tmp_path / "b", "--config", tmp_path / "t.yaml")
     assert rc == 0, err
-    assert yaml.safe_load((tmp_path / "a" / "config.yaml").read_text())["method"]["max_iterations"] == 7
-    rc, err = odometry(capsys, scans, tmp_path / "b", "--config", tmp_path / "s.yaml", "-m", "kiss_icp")
-    assert rc == 2 and err.count("\n") == 1 and "s.yaml: the settings of method gicp, not kiss_icp" in err, err
-    (tmp_path / "t.yaml").write_text("method: {max_iterations: 7}\n")
-    rc, err = odometry(capsys, scans, tmp_path / "c", "--config", tmp_path / "t.yaml")
-    assert rc == 2 and err.count("\n") == 1 and "'method' must name a method" in err, err
+    assert yaml.safe_load((tmp_path / "b" / "config.yaml").read_text())["method"]["max_iterations"] == 7

@@ -161,7 +161,7 @@ def test_two_odometry_runs_to_one_folder_never_replace_each_other(capsys, monkey
 def test_two_simulate_runs_to_one_sequence_never_replace_each_other(capsys, monkeypatch, tmp_path):
     root = tmp_path / "sim"
     _other_run_finishes_first(monkeypatch, root / "sequences" / "00")
-    rc, stdout, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "-q")
+    rc, stdout, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "--no-progress")
     refused(rc, err, "not empty")
     assert "wrote" not in stdout
     assert sorted(p.name for p in (root / "sequences" / "00").iterdir()) == ["other_run.txt"]
@@ -249,7 +249,7 @@ def test_a_swallowed_signal_commits_nothing(capsys, monkeypatch, tmp_path):
 
     monkeypatch.setattr(kitti, "write_velodyne_bin", write)
     root = tmp_path / "sim"
-    rc, stdout, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "-q")
+    rc, stdout, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "--no-progress")
     assert rc == 143, err
     assert "wrote" not in stdout
     assert not root.exists() or not any(root.rglob("*.bin")), sorted(root.rglob("*"))
@@ -293,6 +293,6 @@ def test_a_full_disk_names_the_file_and_leaves_no_folders_behind(capsys, monkeyp
 
     monkeypatch.setattr(atomic.os, "fdopen", lambda fd, mode: Full(real(fd, mode)))
     root = tmp_path / "sim"
-    rc, _, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "-q")
+    rc, _, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "--no-progress")
     refused(rc, err, f"{root / 'sequences' / '00' / 'calib.txt'}: No space left on device")
     assert not root.exists(), sorted(root.rglob("*"))

@@ -77,7 +77,7 @@ def test_a_results_config_replays_its_run(tmp_path, weights):
 def test_one_method_table():
     from eliot_lo.odometry.registry import LEARNED_METHODS, METHOD_TABLE, METHODS, make_estimator, method_name
 
-    assert METHODS == tuple(METHOD_TABLE) and LEARNED_METHODS == ("eliot", "eliot_gicp")
+    assert METHODS == tuple(METHOD_TABLE) and LEARNED_METHODS == ("eliot", "eliot_gicp", "eliot_kiss")
     assert method_name(" Eliot-GICP ") == "eliot_gicp" and method_name("KISS-ICP") == "kiss_icp"
     for name in ("icp_pt2pt", "icp_pt2pl", "gicp"):
         est = make_estimator(name.upper())

@@ -4,9 +4,9 @@
 # commands and the learning curve in eliot_lo/weights/README.md):
 #   R=data/sim_cpu_flow
 #   for s in 00:0:800 05:0:600 02:0:600 06:0:600 01:0:400 03:0:400 04:0:271; do
-#     IFS=: read id a b <<< "$s"; eliot simulate -t $id -s $id --frames $a:$b --out $R -q; done
-#   for sd in 11 12; do eliot simulate -t random --seed $sd -s $sd --frames 0:400 --out $R -q; done
-#   eliot simulate -t 07 -s 07 --frames 0:300 --out $R -q
+#     IFS=: read id a b <<< "$s"; eliot simulate -t $id -s $id --frames $a:$b --out $R --no-progress; done
+#   for sd in 11 12; do eliot simulate -t random --seed $sd -s $sd --frames 0:400 --out $R --no-progress; done
+#   eliot simulate -t 07 -s 07 --frames 0:300 --out $R --no-progress
 #   eliot train --config sim_cpu_flow --data $R --out runs/sim_cpu_flow
 # Choices (measured on short runs, see the weights README):
 # * loss: the paper's L_d + 10 L_r on the final pose, the correspondence loss (w_corr) for
