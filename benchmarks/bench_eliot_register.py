@@ -19,7 +19,7 @@ the constant-motion baselines (identity; the mean motion of the training data wh
 Example (the figures of the weights README)::
 
     python3 benchmarks/bench_eliot_register.py --data /tmp/eliot_heldout \\
-        --weights src/eliot_lo/weights/eliot_small_flow_sim_cpu.safetensors --json r.json
+        --weights src/eliot_lo/weights/eliot_small_c2f_sim_any.safetensors --json r.json
 """
 
 from __future__ import annotations

@@ -117,6 +117,7 @@ def main() -> None:
     import torch
 
     from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
 
     from eliot_lo.odometry.learned import shipped_weights
 
@@ -128,8 +129,8 @@ def main() -> None:
     if seqs:
         for s in seqs:
             ensure(args.data, s, args.frames)
-        table = run_benchmark(args.data, seqs, methods, weights=args.weights, progress=False,
-                              method_options={m: {"num_threads": args.threads} for m in methods if m.startswith("eliot")})  # fmt: skip
+        table = run_benchmark(args.data, seqs, methods, progress=False,
+                              flags=RunFlags(weights=args.weights, threads=args.threads))
         print("\n" + "; ".join(f"{s}: {LABELS[s]}" for s in seqs))
         print(table.to_markdown())
         results["table"] = table.to_dict()

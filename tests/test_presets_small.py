@@ -13,7 +13,7 @@ import yaml
 from eliot_lo.core.geometry import dual_quat_to_matrix, is_se3, make_se3
 from eliot_lo.model.config import list_presets, load_model_config
 from eliot_lo.model.eliot import build_model
-from eliot_lo.model.preprocess import prepare_scan
+from eliot_lo.model.preprocess import budget_options, prepare_scan
 from eliot_lo.model.serialization import load_weights, read_config
 from eliot_lo.train.config import load_experiment_config
 
@@ -61,19 +61,19 @@ def test_sim_cpu_flow_training_preset_validates_with_the_small_flow_model():
     assert cfg.loss.w_corr > 0 and "07" not in cfg.data.train_sequences
 
 
-def test_shipped_weights_are_the_small_flow_model_and_register_two_simulated_scans(shipped):
+def test_shipped_weights_are_the_small_c2f_model_and_register_two_simulated_scans(shipped):
     from eliot_lo.sim import SequenceSimulator
 
     cfg = read_config(shipped)
-    assert cfg == load_model_config("small_flow")
+    assert cfg == load_model_config("small_c2f")
     assert shipped.stat().st_size < 8 * 2**20
     model = load_weights(shipped)
     # 1 m straight ahead along +x
     T_world_lidar = np.stack([make_se3(t=[k * 1.0, 0.0, 0.0]) for k in range(2)])
     sim = SequenceSimulator(T_world_lidar, np.array([0.0, 0.1]), azimuth_bins=1024, seed=0)
-    scans = [prepare_scan(sim.scan(k).points, cfg.input.num_points, max_range=cfg.input.max_range,
-                          min_range=cfg.input.min_range, seed=k) for k in range(2)]
-    p, q = (torch.from_numpy(s)[None] for s in scans)
+    scans = [prepare_scan(sim.scan(k).points[:, :3], cfg.input.num_points, max_range=cfg.input.max_range,
+                          min_range=cfg.input.min_range, **budget_options(cfg.input)) for k in range(2)]
+    p, q = (torch.from_numpy(s[:, :3].copy())[None] for s in scans)
     with torch.inference_mode():
         dq = model(p, q)["dq"][0].double().numpy()
     T_p_q = dual_quat_to_matrix(dq)

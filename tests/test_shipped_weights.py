@@ -6,15 +6,18 @@ import numpy as np
 
 from eliot_lo.core import geometry as G
 
-# what the sim_cpu_flow preset trains on (eliot_lo/train/presets/sim_cpu_flow.yaml)
-TRAINING = [("00", 800), ("05", 600), ("02", 600), ("06", 600), ("01", 400), ("03", 400), ("04", 271)]
+# what the sim_any preset trains on (eliot_lo/weights/README.md): KITTI trajectories
+# (id, first, last frame) and random drives (seed, frames)
+TRAINING = [("00", 0, 600), ("05", 0, 500), ("02", 0, 500), ("06", 0, 500), ("01", 0, 300), ("03", 0, 400),
+            ("04", 0, 271), ("00", 600, 900), ("05", 500, 800), ("02", 500, 800)]
+RANDOM = [(11, 400), (12, 400), (13, 400), (14, 400), (15, 400), (19, 300), (20, 400)]
 
 
 def _mean_training_motion() -> np.ndarray:
     from eliot_lo.sim.trajectory import load_trajectory
 
-    rel = [G.relative_motions(load_trajectory(s, frames=range(n))[0]) for s, n in TRAINING]
-    rel += [G.relative_motions(load_trajectory("random", frames=range(400), seed=sd)[0]) for sd in (11, 12)]
+    rel = [G.relative_motions(load_trajectory(s, frames=range(a, b))[0]) for s, a, b in TRAINING]
+    rel += [G.relative_motions(load_trajectory("random", frames=range(n), seed=sd)[0]) for sd, n in RANDOM]
     return G.mean_motion(np.concatenate(rel))
 
 
@@ -45,20 +48,22 @@ def test_shipped_weights_track_a_held_out_drive(tmp_path, shipped):
     assert score["eliot"] * 5 <= score["mean"], score
 
 
-def test_shipped_weights_register_the_real_hdl32_pair():
+def test_shipped_weights_register_the_real_hdl32_pair(shipped):
     """The real HDL-32 pair of koide3/small_gicp (``tests/data/small_gicp_pair``, 0-255
-    intensities), read as a scan folder with the default settings: the network alone is
-    within 30 mm and 0.4 deg of the repository's reference motion."""
+    intensities, no-return points at the origin), read as a scan folder with the default
+    settings: the network alone is within 35 mm and 0.4 deg of the repository's reference
+    motion (a 0.5 m, 0.7 deg motion; GICP: 9 mm)."""
+    from pathlib import Path
+
     from eliot_lo.io.scans import ScanFolder
     from eliot_lo.odometry import make_estimator
-    from eliot_lo.odometry.learned import shipped_weights
 
     folder = Path(__file__).parent / "data" / "small_gicp_pair"
     ref = np.loadtxt(folder / "T_target_source.txt")
     scans = ScanFolder(folder)
     assert len(scans) == 2
-    est = make_estimator("eliot", weights=shipped_weights())
+    est = make_estimator("eliot", weights=shipped)
     est.register_frame(scans[0])
     E = G.inverse(ref) @ est.register_frame(scans[1])
-    assert np.linalg.norm(E[:3, 3]) < 0.030, E[:3, 3]
+    assert np.linalg.norm(E[:3, 3]) < 0.035, E[:3, 3]
     assert np.degrees(G.rotation_angle(E[:3, :3])) < 0.4

@@ -77,7 +77,7 @@ __all__ = [
 ]
 
 #: the package's default ELiOT weights (``eliot_lo/weights/README.md``)
-SHIPPED_WEIGHTS = "eliot_small_flow_sim_cpu.safetensors"
+SHIPPED_WEIGHTS = "eliot_small_c2f_sim_any.safetensors"
 
 
 def shipped_weights() -> Path | None:

@@ -1,4 +1,5 @@
-# `small_flow`: the CPU-trainable ELiOT (the shipped default weights). The `small`
+# `small_flow`: the CPU-trainable ELiOT correspondence network (HDL-64 scans with intensity,
+# a random point budget; `small_c2f` extends it for any sensor). The `small`
 # network's set abstraction and transformer encoder, with the paper's FPS-order pairing
 # replaced by a kNN flow embedding over Q's points (irfe.mode 'knn') and the regression head
 # by a point-to-plane Kabsch head over the learned soft correspondences (head.kind 'plane'),

@@ -1,7 +1,7 @@
 # CPU training of the `small_flow` network (kNN flow embedding, point-to-plane Kabsch head;
 # see eliot_lo/model/flow.py) on simulated KITTI-layout sequences: about 95 minutes on
-# 2 CPU cores. Produced eliot_lo/weights/eliot_small_flow_sim_cpu.safetensors (data
-# commands and the learning curve in eliot_lo/weights/README.md):
+# 2 CPU cores (HDL-64 scans only; the shipped weights now come from `sim_any`). Data
+# commands:
 #   R=data/sim_cpu_flow
 #   for s in 00:0:800 05:0:600 02:0:600 06:0:600 01:0:400 03:0:400 04:0:271; do
 #     IFS=: read id a b <<< "$s"; eliot simulate -t $id -s $id --frames $a:$b --out $R --no-progress; done
