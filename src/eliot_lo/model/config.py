@@ -76,7 +76,7 @@ class InputConfig(_Section):
         "(the eliot method maps stored intensities onto it, EliotConfig.intensity_scale); "
         "0 = geometry only (intensity scales differ by sensor and driver)."))
     ground_share: float | None = Field(None, gt=0.0, le=1.0, description=(
-        "Ground-aware point budget (not in the paper; the learning issue's item 3b): at most "
+        "Ground-aware point budget (not in the paper): at most "
         "this share of num_points is drawn from points below ground_z, the rest from the points "
         "above it (all of them when there are fewer; ground fills any remainder). A random "
         "budget over a LiDAR scan is mostly the dense near-range ground rings, which look alike "

@@ -38,14 +38,12 @@ lands in another minimum. The rule:
   stopped): the constant-velocity start's, i.e. plain GICP's own result;
 * two minima: the network's, unless the other aligns the scans clearly better, its trimmed
   chamfer residual (:meth:`PairRegistration.residual`) lower by more than ``switch_margin``
-  (10 %). Where one start was wrong the residuals differed ~2x (hard drive every 3rd scan,
-  frame 168: 0.39 against 0.16 m^2; 07 with dropped scans, frame 195: 2.5x); where the scans
-  hardly overlap both minima are poor and their residuals differ by < 0.2 % (held-out 08,
-  frames 20-25), and there the network's is the better one;
+  (10 %): where one start is wrong the residuals differ clearly, where the scans hardly
+  overlap both minima are poor and their residuals tie, and the network's is kept;
 * one plausible result: that one; none: the network's guess.
 
 So the hybrid is GICP wherever both starts agree, and the network decides where they do not
-(``benchmarks/bench_eliot_register.py``; figures in ``eliot_lo/weights/README.md``).
+(the per-frame evidence: ``benchmarks/bench_eliot_register.py`` and its results).
 ``constant_velocity_start: false`` is the single-start hybrid (GICP from the network's guess).
 """
 

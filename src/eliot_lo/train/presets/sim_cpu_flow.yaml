@@ -1,5 +1,5 @@
 # CPU training of the `small_flow` network (kNN flow embedding, point-to-plane Kabsch head;
-# see eliot_lo/model/flow.py) on simulated KITTI-layout sequences: about 95 minutes on
+# see eliot_lo/model/flow.py) on simulated KITTI-layout sequences on
 # 2 CPU cores (HDL-64 scans only; the shipped weights now come from `sim_any`). Data
 # commands:
 #   R=data/sim_cpu_flow
