@@ -146,9 +146,9 @@ class Stopwatch:
 def encode_timed(model, points: torch.Tensor, sw: Stopwatch):
     """``model.encode`` split into stages (same operations, in the same order); the
     correspondence variant (``irfe.mode: knn``) is timed as one ``encode`` stage."""
-    from eliot_lo.model.eliot import ScanFeatures
+    from eliot_lo.model.eliot import CorrespondenceELiOT, ScanFeatures
 
-    if model.flow is not None:
+    if isinstance(model, CorrespondenceELiOT):
         out = model.encode(points)
         sw.lap("encode")
         return out
@@ -176,7 +176,9 @@ def encode_timed(model, points: torch.Tensor, sw: Stopwatch):
 def pair_timed(model, feat_p, feat_q, sw: Stopwatch) -> torch.Tensor:
     """``model.forward_features`` split into transformer and head (the correspondence
     variant, which has no decoder: one ``pair`` stage)."""
-    if model.flow is not None:
+    from eliot_lo.model.eliot import CorrespondenceELiOT
+
+    if isinstance(model, CorrespondenceELiOT):
         dq = model.forward_features(feat_p, feat_q)["dq"]
         sw.lap("pair")
         return dq
