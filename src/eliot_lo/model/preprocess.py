@@ -131,7 +131,7 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
     """
     if voxel_size <= 0:
         raise EliotError(f"voxel_size must be > 0, got {voxel_size}")
-    at_origin = ~np.any(points[:, :3] != 0, axis=1)
+    at_origin = np.einsum("ij,ij->i", points[:, :3], points[:, :3]) == 0  # flat, not row-wise
     if at_origin.any():  # (0, 0, 0): the no-return marker of organised clouds
         points = points[~at_origin]
         if len(points) == 0:
