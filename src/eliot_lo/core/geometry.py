@@ -30,6 +30,7 @@ __all__ = [
     "relative_motions",
     "transform_points",
     "range_mask",
+    "voxel_keys",
     "rotation_angle",
     "orthonormalize",
     "is_se3",
@@ -157,6 +158,14 @@ def range_mask(
     if max_range is not None:
         keep &= r <= (max_range * max_range if squared else max_range)
     return keep
+
+
+def voxel_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
+    """``(N,)`` int64: the cube ``floor(xyz / voxel_size)`` of each point (computed in
+    ``xyz``'s dtype), its integer coordinates offset by 2^20 and packed in 21 bits each, so
+    equal keys are equal cubes (coordinates within +-2^20 cubes: +-315 km at 0.3 m)."""
+    cell = np.floor(xyz / voxel_size).astype(np.int64) + (1 << 20)
+    return (cell[:, 0] << 42) | (cell[:, 1] << 21) | cell[:, 2]
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:

@@ -22,15 +22,13 @@ import functools
 import numpy as np
 import torch
 
-from eliot_lo.core.geometry import range_mask
+from eliot_lo.core.geometry import range_mask, voxel_keys
 from eliot_lo.errors import EliotError
 
 __all__ = ["budget_options", "prepare_scan", "voxel_budget"]
 
 #: odd 64-bit mixing constants of the voxel hash (splitmix64's finaliser)
 _M1, _M2 = np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
-#: grid coordinates are offset by 2^20 and packed into 21 bits each (+-315 km at 0.3 m)
-_OFF, _BITS = 1 << 20, 21
 
 
 def prepare_scan(
@@ -136,16 +134,16 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
         points = points[~at_origin]
         if len(points) == 0:
             raise EliotError("empty scan after preprocessing (every point at the origin: no returns)")
-    if points.shape[1] == 3 and _kiss_voxel_grid() is not None:
-        xyz = _kiss_voxel_grid()(np.ascontiguousarray(points, dtype=np.float64), float(voxel_size))
-        rows = None
+    grid = _kiss_voxel_grid() if points.shape[1] == 3 else None
+    if grid is not None:
+        xyz = grid(np.ascontiguousarray(points, dtype=np.float64), float(voxel_size))
+        rows, key = None, voxel_keys(xyz, voxel_size)
     else:
-        xyz = points[:, :3].astype(np.float64)
-        order = np.argsort(_cube_keys(xyz, voxel_size), kind="stable")
-        ks = _cube_keys(xyz[order], voxel_size)
-        rows = order[np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))]  # first of each cube
-        xyz = xyz[rows]
-    key = _cube_keys(xyz, voxel_size)
+        keys = voxel_keys(points[:, :3].astype(np.float64), voxel_size)
+        order = np.argsort(keys, kind="stable")
+        ks = keys[order]
+        first = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
+        rows, key = order[first], ks[first]  # the first point of each cube, and its key
     if len(key) > num_points:
         pick = np.argpartition(_mix64(key), num_points - 1)[:num_points]
     else:
@@ -159,12 +157,6 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
     else:
         out[:, : min(4, points.shape[1])] = points[rows[pick], :4]
     return out
-
-
-def _cube_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
-    """One int64 per point: its cube's integer coordinates, offset and packed in 21 bits each."""
-    cell = np.floor(xyz / voxel_size).astype(np.int64) + _OFF
-    return (cell[:, 0] << (2 * _BITS)) | (cell[:, 1] << _BITS) | cell[:, 2]
 
 
 def _mix64(key: np.ndarray) -> np.ndarray:

@@ -46,7 +46,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from eliot_lo.core.geometry import inverse
+from eliot_lo.core.geometry import inverse, voxel_keys
 from eliot_lo.errors import EliotError
 
 __all__ = [
@@ -103,8 +103,7 @@ _SAMPLE = 1024  # points looked at first; the whole scan only when they occupy t
 
 
 def _occupied(xyz: np.ndarray, size: float) -> int:
-    keys = np.floor(xyz / size).astype(np.int64) + (1 << 20)  # within 21 bits: |x| <= MAX_COORDINATE
-    return len(np.unique((keys[:, 0] << 42) | (keys[:, 1] << 21) | keys[:, 2]))
+    return len(np.unique(voxel_keys(xyz, size)))  # |x| <= MAX_COORDINATE: within the keys' range
 
 
 def check_voxels(pts: np.ndarray, *, voxel_size: float = VOXEL_SIZE, min_voxels: int = MIN_VOXELS) -> None:
