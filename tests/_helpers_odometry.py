@@ -5,7 +5,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+
+def pose_error(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of ``inv(A) @ B``: how far pose ``B`` is from ``A``."""
+    from eliot_lo.core.geometry import inverse, rotation_angle
+
+    E = inverse(A) @ B
+    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E)))
 
 
 def tiny_weights(path: Path, **overrides) -> Path:

@@ -51,3 +51,12 @@ def _single_torch_thread():
     yield
     torch.set_num_threads(before)
     set_default_threads(None)
+
+
+@pytest.fixture(scope="session")
+def weights(tmp_path_factory) -> Path:
+    """A randomly initialised (seeded) ``tiny`` ELiOT saved as weights, for the learned
+    methods' plumbing (``_helpers_odometry.tiny_weights``)."""
+    from _helpers_odometry import tiny_weights
+
+    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")

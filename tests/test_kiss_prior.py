@@ -6,27 +6,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from eliot_lo.core.geometry import axis_angle_to_matrix, inverse, make_se3, rotation_angle
+from eliot_lo.core.geometry import axis_angle_to_matrix, inverse, make_se3
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry import make_estimator
 
-from _helpers_odometry import tiny_weights
+from _helpers_odometry import pose_error, tiny_weights
 from _helpers_street import street_drive
-
-
-@pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")
 
 
 @pytest.fixture(scope="module")
 def drive():
     return street_drive(8)
-
-
-def _pose_err(A, B):
-    E = inverse(A) @ B
-    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E)))
 
 
 def _network_says(est, poses, frames, offset=np.eye(4)):
@@ -66,7 +56,7 @@ def test_the_network_start_is_kept_where_constant_velocity_is_wrong(drive, weigh
         starts.append(est.last_result["start"])
     assert starts[4] in ("network", "both_network"), starts
     for T, k in zip(est.poses, frames):
-        t_err, r_err = _pose_err(T, poses[k])
+        t_err, r_err = pose_error(T, poses[k])
         assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
     D = inverse(est.last_result["T_cv"]) @ est.last_result["T_net"]  # the frame after the gap
     assert np.linalg.norm(D[:3, 3]) > 1.0  # constant velocity now repeats the 2.4 m gap
@@ -86,7 +76,7 @@ def test_the_constant_velocity_start_is_kept_where_the_network_is_wrong(drive, w
         starts.append(est.last_result["start"])
     assert all(s in ("constant_velocity", "both") for s in starts[2:]), starts
     for T, k in zip(est.poses, frames):
-        t_err, r_err = _pose_err(T, poses[k])
+        t_err, r_err = pose_error(T, poses[k])
         assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
 
 

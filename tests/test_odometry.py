@@ -11,21 +11,15 @@ from eliot_lo.core.geometry import (
     inverse,
     make_se3,
     relative_motions,
-    rotation_angle,
 )
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry import METHODS, make_estimator
 
-from _helpers_odometry import sim_root, tiny_weights  # noqa: F401 (fixture)
+from _helpers_odometry import pose_error, sim_root, tiny_weights  # noqa: F401 (fixture)
 from _helpers_street import street_drive
 
 CLASSIC = ["icp_pt2pt", "icp_pt2pl", "gicp", "kiss_icp"]
 LEARNED = ["eliot", "eliot_gicp", "eliot_kiss"]
-
-
-@pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")
 
 
 @pytest.fixture(scope="module")
@@ -35,11 +29,6 @@ def drive():
 
 def _make(method, weights):
     return make_estimator(method, weights=weights) if method in LEARNED else make_estimator(method)
-
-
-def _pose_err(A, B):
-    E = inverse(A) @ B
-    return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E)))
 
 
 def test_registry_lists_every_method():
@@ -54,14 +43,14 @@ def test_classic_contract_identity_and_known_motion(method, drive):
     T0 = est.register_frame(scans[0], 0.0)
     np.testing.assert_array_equal(T0, np.eye(4))
     T1 = est.register_frame(scans[0], 0.1)  # the same scan again: no motion
-    assert _pose_err(T1, np.eye(4))[0] < 2e-3 and _pose_err(T1, np.eye(4))[1] < 0.05
+    assert pose_error(T1, np.eye(4))[0] < 2e-3 and pose_error(T1, np.eye(4))[1] < 0.05
     est.reset()
     assert est.poses == [] and len(est) == 0
     for k, s in enumerate(scans):
         est.register_frame(s, 0.1 * k)
     assert len(est.poses) == len(scans) and est.timestamps == pytest.approx([0.1 * k for k in range(5)])
     for T, G in zip(est.poses, poses):  # 0.8 m and 0.57 deg per frame, recovered
-        t_err, r_err = _pose_err(T, G)
+        t_err, r_err = pose_error(T, G)
         assert t_err < 0.03 and r_err < 0.1, (t_err, r_err)
     assert est.skipped == [False] * 5
     assert est.config()["method"] == method
@@ -192,7 +181,7 @@ def test_hybrid_refines_the_network_guess_with_gicp(drive, weights):
     for s in scans:
         est.register_frame(s)
     for T, G in zip(est.poses, poses):
-        t_err, r_err = _pose_err(T, G)
+        t_err, r_err = pose_error(T, G)
         assert t_err < 0.03 and r_err < 0.1
     np.testing.assert_allclose(est.last_prediction, true_rel[-1] @ off)
 
@@ -216,7 +205,7 @@ def test_hybrid_keeps_the_better_start(drive, weights, two_starts):
     est.net.next = bad_next
     for s in scans:
         est.register_frame(s)
-    errs = [_pose_err(T, G) for T, G in zip(est.poses, poses)]
+    errs = [pose_error(T, G) for T, G in zip(est.poses, poses)]
     if two_starts:
         assert all(t < 0.03 and r < 0.1 for t, r in errs), errs
         assert est.last_result["start"] == "constant_velocity"
@@ -275,7 +264,7 @@ def test_skipped_frame_is_carried_forward_and_the_gap_is_registered(drive):
     T3 = est.skip_frame()
     np.testing.assert_allclose(T3, P[2] @ inverse(P[1]) @ P[2], atol=1e-9)
     T4 = est.register_frame(scans[4])  # registered against scan 2 across the gap
-    assert _pose_err(T4, poses[4])[0] < 0.03
+    assert pose_error(T4, poses[4])[0] < 0.03
     assert est.skipped == [False, False, False, True, False]
 
 
@@ -311,7 +300,7 @@ def test_one_call_align_matches_the_reused_target(drive):
     for s in scans[:3]:
         a.register_frame(s)
         b.register_frame(s)
-    assert _pose_err(a.poses[-1], b.poses[-1])[0] < 0.01
+    assert pose_error(a.poses[-1], b.poses[-1])[0] < 0.01
 
 
 def test_open3d_backend_is_optional():
@@ -326,7 +315,7 @@ def test_open3d_backend_is_optional():
         for s in scans:
             est.register_frame(s)
         for T, G in zip(est.poses, poses):  # the same bound as the small_gicp backends'
-            t_err, r_err = _pose_err(T, G)
+            t_err, r_err = pose_error(T, G)
             assert t_err < 0.03 and r_err < 0.1
 
 

@@ -17,12 +17,7 @@ from eliot_lo.core.metrics import kitti_sequence_errors
 from eliot_lo.io.kitti import KittiSequence, lidar_to_camera, read_poses
 from eliot_lo.io.scans import write_pcd
 
-from _helpers_odometry import sim_root, tiny_weights  # noqa: F401 (fixture)
-
-
-@pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")
+from _helpers_odometry import sim_root  # noqa: F401 (fixture)
 
 
 def _frames_csv(path: Path) -> list[dict]:

@@ -15,25 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eliot_lo.cli import main
 from eliot_lo.io.atomic import make_temp_dir, replace_dir
 from eliot_lo.io.kitti import write_poses, write_velodyne_bin
 
+from _helpers_cli import one_line_error, run
 from _helpers_street import street_drive
 from _helpers_train import make_sequence
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    rc = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return rc, out.out, out.err
-
-
-def refused(rc: int, err: str, *needles: str) -> None:
-    assert rc == 2, err
-    assert err.startswith("eliot: error: ") and err.count("\n") == 1, err
-    for needle in needles:
-        assert needle in err, err
 
 
 def hidden(folder: Path) -> list[str]:
@@ -69,13 +56,13 @@ def odometry(capsys, data: Path, out: Path, *extra) -> tuple[int, str, str]:
 def test_overwrite_never_deletes_the_input_or_a_folder_holding_it(capsys, scans, kitti):
     before = snapshot(scans)
     rc, _, err = odometry(capsys, scans, scans, "--overwrite")
-    refused(rc, err, "--out: is the input")
+    one_line_error(rc, err, "--out: is the input")
     rc, _, err = odometry(capsys, scans / "000000.bin", scans, "--overwrite")  # a file of the folder
     assert rc == 2, err
     rc, _, err = odometry(capsys, kitti, kitti / "sequences", "--overwrite", "-s", "07")
-    refused(rc, err, "--out: holds the input")
+    one_line_error(rc, err, "--out: holds the input")
     rc, _, err = odometry(capsys, kitti / "sequences" / "07", kitti, "--overwrite")
-    refused(rc, err, "--out: holds the input")
+    one_line_error(rc, err, "--out: holds the input")
     assert snapshot(scans) == before
     assert len(list((kitti / "sequences" / "07" / "velodyne").glob("*.bin"))) == 4
     assert hidden(scans.parent) == [] and hidden(kitti) == []
@@ -90,19 +77,19 @@ def test_an_output_file_is_never_an_input_file(capsys, tmp_path, kitti):
     for target in (gt, est, link):
         before = target.read_bytes()
         rc, _, err = run(capsys, "evaluate", gt, est, "--json", target)
-        refused(rc, err, "--json: is the input")
+        one_line_error(rc, err, "--json: is the input")
         assert target.read_bytes() == before
     rc, _, err = run(capsys, "evaluate", kitti / "poses", est, "--json", gt)  # a file of an input folder
-    refused(rc, err, "--json: is a file of the input folder")
+    one_line_error(rc, err, "--json: is a file of the input folder")
     ckpt = tmp_path / "last.ckpt"
     ckpt.write_bytes(b"checkpoint")
     rc, _, err = run(capsys, "export", ckpt, "--out", ckpt)
-    refused(rc, err, "--out: is the input")
+    one_line_error(rc, err, "--out: is the input")
     assert ckpt.read_bytes() == b"checkpoint"
     scan = kitti / "sequences" / "07" / "velodyne" / "000001.bin"
     before = scan.read_bytes()
     rc, _, err = run(capsys, "attention", kitti, "-s", "07", "-w", tmp_path / "w.safetensors", "--out", scan)
-    refused(rc, err, "--out: is a file of the input folder")
+    one_line_error(rc, err, "--out: is a file of the input folder")
     assert scan.read_bytes() == before
 
 
@@ -112,9 +99,9 @@ def test_output_paths_through_dangling_links_or_loops_are_refused_up_front(capsy
     loop = tmp_path / "loop"
     loop.symlink_to(loop)
     rc, _, err = odometry(capsys, scans, dangling)
-    refused(rc, err, "--out: is a symlink to")
+    one_line_error(rc, err, "--out: is a symlink to")
     rc, _, err = odometry(capsys, scans, loop)
-    refused(rc, err, "--out: is a symlink loop")
+    one_line_error(rc, err, "--out: is a symlink loop")
 
 
 def patch_moves(monkeypatch, *, before=None, after=None) -> None:
@@ -152,7 +139,7 @@ def test_two_odometry_runs_to_one_folder_never_replace_each_other(capsys, monkey
     out = tmp_path / "same"
     _other_run_finishes_first(monkeypatch, out)
     rc, stdout, err = odometry(capsys, scans, out)
-    refused(rc, err, "not empty")
+    one_line_error(rc, err, "not empty")
     assert "results:" not in stdout
     assert sorted(p.name for p in out.iterdir()) == ["other_run.txt"]
     assert hidden(tmp_path) == []
@@ -162,7 +149,7 @@ def test_two_simulate_runs_to_one_sequence_never_replace_each_other(capsys, monk
     root = tmp_path / "sim"
     _other_run_finishes_first(monkeypatch, root / "sequences" / "00")
     rc, stdout, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "--no-progress")
-    refused(rc, err, "not empty")
+    one_line_error(rc, err, "not empty")
     assert "wrote" not in stdout
     assert sorted(p.name for p in (root / "sequences" / "00").iterdir()) == ["other_run.txt"]
     assert not (root / "poses" / "00.txt").exists()
@@ -294,5 +281,5 @@ def test_a_full_disk_names_the_file_and_leaves_no_folders_behind(capsys, monkeyp
     monkeypatch.setattr(atomic.os, "fdopen", lambda fd, mode: Full(real(fd, mode)))
     root = tmp_path / "sim"
     rc, _, err = run(capsys, "simulate", "-o", root, "-t", "random", "--frames", "0:2", "--azimuth-bins", "64", "--no-progress")
-    refused(rc, err, f"{root / 'sequences' / '00' / 'calib.txt'}: No space left on device")
+    one_line_error(rc, err, f"{root / 'sequences' / '00' / 'calib.txt'}: No space left on device")
     assert not root.exists(), sorted(root.rglob("*"))

@@ -10,12 +10,6 @@ from eliot_lo.odometry.classic import ClassicConfig, KissICPConfig
 from eliot_lo.odometry.learned import EliotGicpConfig
 from eliot_lo.odometry.registry import RunFlags, make_estimator, resolve, resolve_many
 
-from _helpers_odometry import tiny_weights
-
-
-@pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    return tiny_weights(tmp_path_factory.mktemp("w") / "tiny.safetensors")
 
 
 def test_threads_reach_every_thread_setting_of_the_method(tmp_path):
