@@ -407,3 +407,26 @@ def test_save_weights_write_error_names_the_file(tmp_path):
     with pytest.raises(EliotError, match="cannot write weights") as err:
         save_weights(build_model(cfg), cfg, "/proc/x.safetensors")
     assert "/proc/x.safetensors" in str(err.value)
+
+
+def test_fine_tuning_starts_from_the_given_weights_and_refuses_another_model(root, tmp_path):
+    first = train(_cfg(tmp_path, "trainer.max_steps=2"), root, tmp_path / "a")
+    from eliot_lo.model.serialization import load_weights
+
+    start = load_weights(first.weights).state_dict()
+
+    class FirstWeights(Callback):
+        def on_train_start(self, trainer, pl_module):
+            self.state = {k: v.clone() for k, v in pl_module.model.state_dict().items()}
+
+    seen = FirstWeights()
+    train(_cfg(tmp_path, "trainer.max_steps=1", f"trainer.init_weights={first.weights}"), root,
+          tmp_path / "b", callbacks=[seen], export=False)
+    assert all(torch.equal(seen.state[k], v) for k, v in start.items())
+    fresh = FirstWeights()
+    train(_cfg(tmp_path, "trainer.max_steps=1"), root, tmp_path / "c", callbacks=[fresh], export=False)
+    assert not all(torch.equal(fresh.state[k], v) for k, v in start.items())
+    # weights of another input contract (another point budget) are refused before any work
+    with pytest.raises(EliotError, match="another model") as err:
+        train(_cfg(tmp_path, "data.num_points=128", f"trainer.init_weights={first.weights}"), root, tmp_path / "d")
+    assert str(first.weights) in str(err.value) and not (tmp_path / "d").exists()

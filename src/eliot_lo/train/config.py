@@ -227,6 +227,10 @@ class TrainConfig(_Section):
     seed: int = 0
     progress_bar: bool = True
     matmul_precision: Literal["highest", "high", "medium"] = "high"
+    init_weights: Path | None = Field(default=None, description=(
+        "start from these ELiOT weights (a .safetensors file of the same model config) "
+        "instead of a random initialisation: fine-tuning. Ignored on --resume, where the "
+        "checkpoint holds the weights."))
     threads: int | None = Field(default=None, ge=1, description=(
         "torch intra-op threads of the training process (None: torch's default, one per "
         "core). On a shared CPU, fewer threads than cores avoid the stalls of a thread pool "

@@ -341,6 +341,7 @@ def train(
     :class:`EliotError` naming the step; ``last.ckpt`` then still holds the last good state.
     """
     out_dir = Path(out_dir).expanduser()
+    init = None if cfg.trainer.init_weights is None else _initial_weights(cfg, cfg.trainer.init_weights)
     train_ds, val_ds = build_datasets(cfg, data_root)
     check_validation_lengths(val_ds, cfg.val.segment_lengths)
     last = out_dir / CHECKPOINT_DIR / LAST
@@ -358,6 +359,8 @@ def train(
     set_torch_threads(cfg.trainer.threads)
     pl.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
     module = EliotLightningModule(cfg)
+    if init is not None and ckpt_path is None:
+        module.model.load_state_dict(init.state_dict(), strict=True)
     data = PairDataModule(cfg, train_ds, val_ds)
     trainer = build_trainer(cfg, out_dir, callbacks=callbacks)
     trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
@@ -393,6 +396,19 @@ def _load_checkpoint(path: Path) -> dict[str, Any]:
     except Exception as exc:  # torch raises many types for a damaged or foreign file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise EliotError(f"cannot read checkpoint ({type(exc).__name__}: {first})", path=path) from None
+
+
+def _initial_weights(cfg: ExperimentConfig, path: Path) -> torch.nn.Module:
+    """The network of ``trainer.init_weights``, which must be of the configured model (the
+    exported config, the input section included)."""
+    from eliot_lo.model.serialization import load_weights, read_config
+
+    path = Path(path).expanduser()
+    if read_config(path) != cfg.inference_model_config():
+        raise EliotError("trainer.init_weights: the weights are of another model than the configured one "
+                         "(compare the file's config with `model:` and the data section's input settings)",
+                         path=path)  # fmt: skip
+    return load_weights(path)
 
 
 def _check_resume_compatible(cfg: ExperimentConfig, ckpt_path: Path) -> None:
