@@ -228,3 +228,18 @@ def test_export_never_replaces_existing_weights_without_overwrite(capsys, tmp_pa
         (tmp_path / existing).unlink()
     rc, err = run(capsys, "export", ckpt, "--out", tmp_path / "model.safetensors", "--overwrite")
     one_line_error(rc, err, "cannot read checkpoint")  # --overwrite: on to reading it
+
+
+def test_results_folder_filled_during_the_run_is_kept_and_the_run_refused(tmp_path, scan_folder):
+    from eliot_lo.io.scans import ScanFolder
+    from eliot_lo.odometry import make_estimator
+    from eliot_lo.odometry.pipeline import OdometryPipeline
+
+    out = tmp_path / "res"
+    pipe = OdometryPipeline(ScanFolder(scan_folder), make_estimator("gicp"), out, progress=False)
+    out.mkdir()
+    (out / "other.txt").write_text("another run\n")  # after the check, before the final rename
+    with pytest.raises(EliotError, match="written meanwhile"):
+        pipe.run()
+    assert [p.name for p in out.iterdir()] == ["other.txt"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".res")]  # no temporary left

@@ -5,7 +5,7 @@ keeps heavy imports (torch, matplotlib, Lightning) inside its body so ``--help``
 :func:`main` turns an :class:`~eliot_lo.errors.EliotError` into a one-line message on
 stderr and the error's exit code (2), with no traceback; so does an ``OSError`` that a
 command did not foresee (``eliot: error: FILE: reason``). Output paths are checked before
-any work by :mod:`eliot_lo.cli._paths`.
+any work by :mod:`eliot_lo.io.paths`.
 
 Signals. SIGINT and SIGTERM are handled alike: the running command is interrupted with
 :class:`Terminated` (a ``KeyboardInterrupt``), so every ``finally`` / ``except

@@ -25,7 +25,7 @@ def attention(
     seed: Annotated[int, typer.Option("--seed", help="Seed of the point subsampling.")] = 0,
 ) -> int:
     """Render ELiOT's decoder attention for a pair of scans as a PNG (top view)."""
-    from eliot_lo.cli._paths import check_output_file
+    from eliot_lo.io.paths import check_output_file
     from eliot_lo.errors import EliotError
     from eliot_lo.io.dataset import location
     from eliot_lo.io.factory import open_dataset
@@ -34,7 +34,7 @@ def attention(
     from eliot_lo.odometry.attention import render_attention
     from eliot_lo.odometry.learned import EliotPredictor
 
-    from eliot_lo.cli._paths import check_not_input, dataset_inputs
+    from eliot_lo.io.paths import check_not_input, dataset_inputs
 
     check_output_file(out, "--out", inputs=[data, weights])
     if not Path(weights).is_file():

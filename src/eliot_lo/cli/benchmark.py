@@ -37,7 +37,7 @@ def benchmark(
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
 
-    from eliot_lo.cli._paths import check_output_dir, check_output_file
+    from eliot_lo.io.paths import check_output_dir, check_output_file
     from eliot_lo.odometry.benchmark import run_benchmark
     from eliot_lo.odometry.registry import RunFlags
     from eliot_lo.threads import restoring_torch_threads

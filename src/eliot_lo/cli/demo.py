@@ -53,7 +53,7 @@ def demo(
     from rich.console import Console
 
     from eliot_lo.cli._options import check_frames
-    from eliot_lo.cli._paths import check_output_dir
+    from eliot_lo.io.paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
     from eliot_lo.odometry.registry import LEARNED_METHODS, RunFlags, method_name

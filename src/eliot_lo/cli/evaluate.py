@@ -58,7 +58,7 @@ def evaluate(
     """Evaluate odometry against ground truth exactly like the KITTI devkit (t_rel %, r_rel deg/100 m)."""
     import json
 
-    from eliot_lo.cli._paths import check_output_dir, check_output_file
+    from eliot_lo.io.paths import check_output_dir, check_output_file
     from eliot_lo.core.metrics import find_invalid_pose, kitti_evaluate
     from eliot_lo.errors import EliotError
     from eliot_lo.io.atomic import Staging, atomic_write_text

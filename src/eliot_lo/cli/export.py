@@ -16,7 +16,7 @@ def export(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing weights (and their .json).")] = False,
 ) -> None:
     """Export the network of a checkpoint; load it with eliot_lo.model.serialization.load_weights."""
-    from eliot_lo.cli._paths import check_output_file
+    from eliot_lo.io.paths import check_output_file
     from eliot_lo.train.trainer import export_checkpoint
 
     for path in (out, out.with_suffix(".json")):  # before the checkpoint is read

@@ -51,7 +51,7 @@ def odometry(
     from rich.console import Console
 
     from eliot_lo.cli._options import frame_range
-    from eliot_lo.cli._paths import check_not_input, check_output_dir, dataset_inputs
+    from eliot_lo.io.paths import check_not_input, check_output_dir, dataset_inputs
     from eliot_lo.io.factory import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
     from eliot_lo.odometry.registry import RunFlags, make_estimator, resolve

@@ -58,7 +58,7 @@ def simulate(
     import time
 
     from eliot_lo.cli._options import check_frames
-    from eliot_lo.cli._paths import check_output_dir
+    from eliot_lo.io.paths import check_output_dir
     from eliot_lo.sim import load_trajectory, simulate_sequence
     from eliot_lo.sim.trajectory import simulated_sequence_id
 

@@ -32,7 +32,7 @@ def train(
     import logging
     import warnings
 
-    from eliot_lo.cli._paths import check_output_dir
+    from eliot_lo.io.paths import check_output_dir
 
     if out is not None:  # before Lightning and the model are imported or built
         check_output_dir(out, "--out")

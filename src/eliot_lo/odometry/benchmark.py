@@ -150,7 +150,8 @@ def run_benchmark(
     from eliot_lo.io.factory import open_sequences
     from eliot_lo.io.kitti import sequence_name
     from eliot_lo.odometry.pipeline import OdometryPipeline
-    from eliot_lo.odometry.results import check_results_dir, versions
+    from eliot_lo.io.paths import check_output_dir
+    from eliot_lo.odometry.results import versions
 
     seqs = _unique(sequence_name(s) for s in parse_list(sequences))
     meths = _unique(method_name(m) for m in parse_list(methods))
@@ -160,7 +161,7 @@ def run_benchmark(
     if out_dir is not None and not overwrite:  # refuse now, not after the first methods ran
         for m in meths:
             for s in seqs:
-                check_results_dir(Path(out_dir) / m / s, overwrite=False)
+                check_output_dir(Path(out_dir) / m / s, "results folder", overwrite=False)
     datasets = dict(zip(seqs, open_sequences(data_root, seqs, what="benchmark")))
 
     per_sequence: dict[str, dict[str, dict[str, Any]]] = {}

@@ -38,10 +38,10 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import Dataset, as_dataset, location
+from eliot_lo.io.paths import check_output_dir
 from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.results import (
     OdometryResult,
-    check_results_dir,
     output_frames,
     run_config,
     run_metrics,
@@ -52,7 +52,6 @@ __all__ = [
     "DEFAULT_MAX_SKIPPED",
     "OdometryPipeline",
     "OdometryResult",
-    "check_results_dir",
     "output_frames",
 ]
 
@@ -93,7 +92,7 @@ class OdometryPipeline:
     ):
         self.dataset = dataset = as_dataset(dataset)
         self.estimator = estimator
-        self.out_dir = None if out_dir is None else check_results_dir(out_dir, overwrite=overwrite)
+        self.out_dir = None if out_dir is None else check_output_dir(out_dir, "results folder", overwrite=overwrite)
         self.overwrite = overwrite
         where = self._where()
         total = len(dataset)

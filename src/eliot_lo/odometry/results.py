@@ -53,7 +53,6 @@ __all__ = [
     "OdometryResult",
     "ResultsFolder",
     "RunConfig",
-    "check_results_dir",
     "output_frames",
     "read_results",
     "read_run_config",
@@ -271,21 +270,12 @@ def run_config(
     }
 
 
-def check_results_dir(path: str | Path, *, overwrite: bool = False) -> Path:
-    """Raise :class:`EliotError` unless ``path`` can become a results folder: it must not
-    be a file, and an existing non-empty folder needs ``overwrite`` (it is then replaced)."""
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise EliotError("results folder: exists and is not a folder", path=path)
-    if path.is_dir() and not overwrite and any(path.iterdir()):
-        raise EliotError("results folder is not empty; pass overwrite=True (--overwrite) to replace it", path=path)
-    return path
-
-
 def write_results(result: OdometryResult, out_dir: str | Path, *, overwrite: bool = False, plots: bool = True) -> Path:
     """Write the results folder of ``result`` to ``out_dir`` (see the module docs; ``plots``:
-    the PNG figures, when there is ground truth) -> ``out_dir``."""
-    dest = check_results_dir(out_dir, overwrite=overwrite)  # again: it may have changed
+    the PNG figures, when there is ground truth) -> ``out_dir``. The folder is checked by
+    whoever chose it (:func:`eliot_lo.io.paths.check_output_dir`); the final rename refuses a
+    folder that was filled meanwhile unless ``overwrite``."""
+    dest = Path(out_dir)
     dest.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(dest)
     out = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest)

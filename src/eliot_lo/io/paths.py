@@ -1,7 +1,8 @@
-"""Up-front checks of the output paths of the ``eliot`` commands.
+"""Checks of output paths: the one owner of what may be written where.
 
-Every command checks its ``--json`` / ``--plots`` / ``--out`` / ``-o`` paths before any
-work, so a typo in an output path costs nothing: no benchmark runs for minutes only to fail
+Every ``eliot`` command checks its ``--json`` / ``--plots`` / ``--out`` / ``-o`` paths
+before any work, and :class:`~eliot_lo.odometry.pipeline.OdometryPipeline` checks its
+results folder with the same rules for callers of the Python API, so a typo in an output path costs nothing: no benchmark runs for minutes only to fail
 at writing its JSON. The checks are the ones the file system would make later: the path
 must not be of the wrong kind (a folder where a file goes, a file where a folder goes), and
 its nearest existing ancestor must be a folder we can create entries in (the missing ones
