@@ -3,7 +3,8 @@
 Simulates (once; kept in ``--data``) held-out drives that no training preset uses, each
 300 frames:
 
-* ``07``-``10``: HDL-64 along the first frames of the real KITTI trajectories;
+* ``07``-``10``: HDL-64 along the first frames of the real KITTI trajectories (08 from
+  frame 100: see :data:`DRIVES`);
 * ``21``, ``22``: HDL-64 random drives (seeds 101, 102);
 * ``51``: HDL-32, ``52``: VLP-16, ``53``: OS-128 random drives (seeds 111-113);
 * ``54``: HDL-64 with ``--motion-distortion --moving-vehicles`` (seed 114);
@@ -35,18 +36,22 @@ from pathlib import Path
 
 import numpy as np
 
-#: sequence -> (trajectory, seed, simulator options, frame step)
+#: sequence -> (trajectory, seed, simulator options, frame step, first frame). KITTI 08
+#: starts at frame 100: over its first 100 frames the ground truth climbs up to 150 % (the
+#: car nearly stands while its height drifts by 5 m), which no road and no height-field
+#: ground can follow (``eliot simulate`` warns; the simulated sensor sees the ground from
+#: below).
 DRIVES = {
-    "07": ("07", 0, {}, 1), "08": ("08", 0, {}, 1), "09": ("09", 0, {}, 1), "10": ("10", 0, {}, 1),
-    "21": ("random", 101, {}, 1), "22": ("random", 102, {}, 1),
-    "51": ("random", 111, {"sensor": "hdl32"}, 1),
-    "52": ("random", 112, {"sensor": "vlp16"}, 1),
-    "53": ("random", 113, {"sensor": "os128"}, 1),
-    "54": ("random", 114, {"motion_distortion": True, "moving_vehicles": True}, 1),
-    "55": ("random", 115, {}, 2),
-    "56": ("random", 115, {}, 3),
+    "07": ("07", 0, {}, 1, 0), "08": ("08", 0, {}, 1, 100), "09": ("09", 0, {}, 1, 0),
+    "10": ("10", 0, {}, 1, 0), "21": ("random", 101, {}, 1, 0), "22": ("random", 102, {}, 1, 0),
+    "51": ("random", 111, {"sensor": "hdl32"}, 1, 0),
+    "52": ("random", 112, {"sensor": "vlp16"}, 1, 0),
+    "53": ("random", 113, {"sensor": "os128"}, 1, 0),
+    "54": ("random", 114, {"motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "55": ("random", 115, {}, 2, 0),
+    "56": ("random", 115, {}, 3, 0),
 }  # fmt: skip
-LABELS = {"07": "HDL-64 07", "08": "HDL-64 08", "09": "HDL-64 09", "10": "HDL-64 10",
+LABELS = {"07": "HDL-64 07", "08": "HDL-64 08 (from frame 100)", "09": "HDL-64 09", "10": "HDL-64 10",
           "21": "HDL-64 random 101", "22": "HDL-64 random 102", "51": "HDL-32", "52": "VLP-16",
           "53": "OS-128", "54": "distortion + moving", "55": "every 2nd scan", "56": "every 3rd scan"}  # fmt: skip
 
@@ -56,12 +61,15 @@ def ensure(root: Path, seq: str, frames: int) -> None:
     from eliot_lo.sim import load_trajectory, simulate_sequence
 
     velo = root / "sequences" / seq / "velodyne"
-    if velo.is_dir() and len(list(velo.glob("*.bin"))) >= frames:
+    made = root / "sequences" / seq / "drive.json"  # what was simulated there
+    spec = json.dumps({"drive": DRIVES[seq], "frames": frames})
+    if velo.is_dir() and len(list(velo.glob("*.bin"))) >= frames and made.is_file() and made.read_text() == spec:
         return
-    traj, seed, opts, step = DRIVES[seq]
-    T, t = load_trajectory(traj, frames=range(0, frames * step, step), seed=seed)
+    traj, seed, opts, step, start = DRIVES[seq]
+    T, t = load_trajectory(traj, frames=range(start, start + frames * step, step), seed=seed)
     print(f"[sim] {seq} ({LABELS[seq]}, {len(T)} frames)", file=sys.stderr)
     simulate_sequence(root, seq, T, t, seed=seed, overwrite=True, progress=False, **opts)
+    made.write_text(spec)
 
 
 def pair_errors(folder: Path, methods: list[str], weights: Path | None) -> dict[str, dict[str, float]]:

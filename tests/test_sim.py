@@ -643,3 +643,21 @@ def test_one_id_rule_for_kitti_trajectories():
     np.testing.assert_array_equal(load_trajectory("007", frames="0:3")[0], load_trajectory("07", frames="0:3")[0])
     with pytest.raises(EliotError, match="KITTI ground truth exists for 00-10 only"):
         load_trajectory("011")
+
+
+def test_a_trajectory_no_road_has_is_simulated_with_a_warning(tmp_path, recwarn):
+    from eliot_lo.sim import load_trajectory
+    from eliot_lo.sim.route import MAX_CLIMB, steepest_climb
+
+    T, _ = random_drive(60, seed=1)
+    assert steepest_climb(T)[0] < MAX_CLIMB
+    steep = T.copy()
+    steep[20:, 2, 3] += 3.0 * np.arange(40)  # 3 m up a frame (about a metre on) from frame 20
+    climb, at = steepest_climb(steep)
+    assert climb > 1.0 and at >= 15
+    assert steepest_climb(T[:2])[0] == 0.0  # shorter than the run
+    # KITTI 08's ground truth starts with such a climb; from frame 100 on it is a road
+    assert steepest_climb(load_trajectory("08", frames=range(0, 100))[0])[0] > 1.0
+    assert steepest_climb(load_trajectory("08", frames=range(100, 400))[0])[0] < MAX_CLIMB
+    simulate_sequence(tmp_path, "00", steep[18:26], azimuth_bins=128, seed=1)
+    assert any("climbs" in str(w.message) and "frame" in str(w.message) for w in recwarn)

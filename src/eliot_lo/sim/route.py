@@ -100,3 +100,25 @@ class Route:
         t /= np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-12)
         n = np.stack([-t[..., 1], t[..., 0]], axis=-1)
         return xy, z, t, n
+
+
+#: steepest climb (rise over horizontal run) the height-field ground follows faithfully;
+#: public roads stay below about 0.3
+MAX_CLIMB = 0.3
+
+
+def steepest_climb(T_world_lidar: np.ndarray, run: float = 5.0) -> tuple[float, int]:
+    """The steepest rise over ``run`` metres of horizontal travel along a trajectory
+    ``(N, 4, 4)`` -> ``(|dz| / run, frame where it starts)``; ``(0.0, 0)`` for a trajectory
+    shorter than ``run``. A climb above :data:`MAX_CLIMB` is no road (KITTI 08's first 100
+    ground-truth frames reach 1.5: the car nearly stands while its height drifts)."""
+    pos = np.asarray(T_world_lidar, dtype=np.float64)[:, :3, 3]
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))])
+    j = np.searchsorted(s, s + run)
+    ok = j < len(s)
+    if not ok.any():
+        return 0.0, 0
+    k = np.flatnonzero(ok)
+    slope = np.abs(pos[j[k], 2] - pos[k, 2]) / (s[j[k]] - s[k])
+    i = int(np.argmax(slope))
+    return float(slope[i]), int(k[i])

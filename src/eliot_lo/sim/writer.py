@@ -25,6 +25,7 @@ import contextlib
 import os
 import shutil
 import time as _time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ import numpy as np
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import commit, make_temp_dir, remove_stale, replace_dir
 from eliot_lo.sim.config import SensorConfig, WorldConfig, load_sensor_config
+from eliot_lo.sim.route import MAX_CLIMB, steepest_climb
 from eliot_lo.sim.sensor import LidarSensor, Scan, constant_velocity
 from eliot_lo.sim.surfaces import SEMANTIC_KITTI_IDS
 from eliot_lo.sim.trajectory import kitti_calib_00_02
@@ -183,6 +185,11 @@ def simulate_sequence(
         motion_distortion=motion_distortion, moving_vehicles=moving_vehicles, backend=backend,
         threads=threads,
     )
+    climb, at = steepest_climb(sim.T_world_lidar)
+    if climb > MAX_CLIMB:
+        warnings.warn(f"the trajectory climbs {100 * climb:.0f} % near frame {at} (roads stay below "
+                      f"{100 * MAX_CLIMB:.0f} %): the simulated ground cannot follow it there, and the "
+                      "scans see it from below", stacklevel=2)  # fmt: skip
     calib = kitti_calib_00_02()
     seq_parent = root / "sequences"
     made = [d for d in (root, seq_parent, root / "poses") if not d.exists()]  # removed on failure
