@@ -187,3 +187,61 @@ def test_coarse_pass_outputs_and_gradients(rng):
     (out["dq_init"].sum() + out["dq"].sum()).backward()
     grads = [p_.grad for p_ in model.coarse.parameters()]
     assert all(g is not None for g in grads) and any(g.abs().sum() > 0 for g in grads)
+
+
+def _street(rng, poles=40):
+    """Poles along both sides of a street (horizontal normals), then the road (vertical)."""
+    x = rng.uniform(-25, 25, poles)
+    y = np.where(rng.random(poles) < 0.5, 6.0, -7.0)
+    angle = rng.uniform(0, 2 * np.pi, (poles, 20))
+    pole = np.stack([x[:, None] + 0.15 * np.cos(angle), y[:, None] + 0.15 * np.sin(angle),
+                     rng.uniform(-1.5, 3.0, (poles, 20))], -1).reshape(-1, 3)  # fmt: skip
+    gx, gy = np.meshgrid(np.arange(-25, 25, 0.25), np.arange(-6, 5, 0.25))
+    road = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, -1.7)], 1)  # a dense grid
+    return torch.from_numpy(np.concatenate([pole, road])[None]).float()
+
+
+def _shift(x: float) -> torch.Tensor:
+    T = torch.eye(4, dtype=torch.float64)[None].clone()
+    T[0, 0, 3] = x
+    return T
+
+
+def test_consensus_counts_the_masked_points_a_pose_puts_on_the_other_scan(rng):
+    from eliot_lo.model.flow import consensus
+
+    p = _street(rng)
+    q = p - torch.tensor([1.0, 0.0, 0.0])  # Q is 1 m further along: p_Q = p_P - 1 m
+    assert consensus(p, q, _shift(1.0), 0.3) > 0.99  # the true T_P_Q
+    upright = torch.zeros(p.shape[:2], dtype=torch.bool)
+    upright[:, :800] = True
+    # a shift along the road keeps road points on the road: only the walls tell
+    assert consensus(p, q, _shift(-2.0), 0.3) > consensus(p, q, _shift(-2.0), 0.3, upright) + 0.1
+    assert consensus(p, q, _shift(1.0), 0.3, torch.zeros_like(upright)) == 0  # nothing masked
+
+
+def test_coarse_check_sends_the_main_pass_from_no_motion_only_when_that_is_clearly_better(rng, monkeypatch):
+    import eliot_lo.model.flow as flow
+
+    model = build_model(load_model_config("small_c2f", **C2F_TINY)).eval()
+    stage = model.coarse
+    assert stage.check_radius == 0.6  # the default of irfe.coarse_check_radius
+    street = _street(rng)
+    p = street[:, ::4].contiguous()  # 350 keypoints of P
+    normals = torch.zeros(1, p.shape[1], 4)
+    normals[..., 0] = 1.0  # poles: horizontal normals
+    normals[:, p[0, :, 2] < -1.6, :3] = torch.tensor([0.0, 0.0, 1.0])  # the road
+    f = torch.zeros(1, p.shape[1], model.sa.out_dim)
+
+    def start(motion: float, fitted: float) -> float:
+        q = street - torch.tensor([motion, 0.0, 0.0])  # Q: `motion` metres further along x
+        monkeypatch.setattr(flow, "fit_pose", lambda *a, **k: (None, None, _shift(fitted), None))
+        with torch.no_grad():
+            _, T, *_ = stage(p, f, q, torch.zeros(1, q.shape[1], f.shape[-1]), normals)
+        return float(T[0, 0, 3])
+
+    assert start(0.5, 3.5) == 0.0  # a wrong coarse match 3 m off: the main pass starts at no motion
+    assert start(4.0, 3.8) == pytest.approx(3.8)  # a true 4 m motion keeps the coarse pose
+    assert start(0.2, 0.3) == pytest.approx(0.3)  # both explain the scans: the coarse pose
+    stage.check_radius = None
+    assert start(0.5, 3.5) == pytest.approx(3.5)  # the check off: always the coarse pose

@@ -189,6 +189,13 @@ class IRFEConfig(_Section):
         "P's keypoints (coarse to fine: PWCLO-Net's warped pyramid, DeepCLR's larger first "
         "radius). It lets a keypoint follow motions beyond the main radius (dropped scans, "
         "every n-th scan, 5 Hz sensors). None: no coarse pass."))
+    coarse_check_radius: float | None = Field(0.6, gt=0.0, description=(
+        "the main pass looks around P's keypoints themselves (as without a coarse pass) "
+        "instead of where the coarse pose puts them when no motion puts clearly more of P's "
+        "upright keypoints within this distance (m) of a candidate point of Q than the coarse "
+        "pose does (a consensus score, as RANSAC scores its hypotheses; model.flow.CoarseStage). "
+        "It keeps a wrong coarse match (a repeated structure along the road) from sending the "
+        "main pass astray. None: always the coarse pose."))
     coarse_k: int = Field(32, ge=1, description="candidates per keypoint of the coarse pass")
     coarse_stride: int = Field(2, ge=1, description=(
         "the coarse pass uses every coarse_stride-th keypoint of P (a uniform subset: the "

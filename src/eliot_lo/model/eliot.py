@@ -206,6 +206,7 @@ def build_model(cfg: ModelConfig | str) -> ELiOT | CorrespondenceELiOT:
             coarse = CoarseStage(
                 sa.out_dim, cfg.irfe.mlp, cfg.irfe.coarse_k, cfg.irfe.coarse_radius, hd.weight_hidden,
                 stride=cfg.irfe.coarse_stride, backend=sa_cfg.backend, plane=plane,
+                check_radius=cfg.irfe.coarse_check_radius,
             )  # fmt: skip
     else:
         decoder = TransformerDecoder(

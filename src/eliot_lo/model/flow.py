@@ -224,6 +224,16 @@ def into_q(p: Tensor, T_p_q: Tensor) -> Tensor:
     return p @ T_q_p[:, :3, :3].transpose(1, 2) + T_q_p[:, None, :3, 3]
 
 
+#: the coarse pose check (:class:`CoarseStage`) counts the keypoints whose surface normal is
+#: more than 45 degrees from vertical (|n_z| below this): on the ground, a shift along the
+#: road keeps every point on a surface, so ground points cannot tell two poses apart
+CHECK_MAX_NZ = 0.7
+#: ... and prefers no motion only when it explains this share of them more than the coarse
+#: pose does (measured on held-out drives with motions of 0.2-6 m: a smaller margin sends
+#: true motions beyond the main radius back to zero)
+CHECK_MARGIN = 0.1
+
+
 class CoarseStage(nn.Module):
     """A first, coarse correspondence pass (``irfe.coarse_radius``): motions beyond the main
     pass's radius.
@@ -236,15 +246,24 @@ class CoarseStage(nn.Module):
     main pass looks (PWCLO-Net's warping between pyramid levels; DeepCLR's larger first
     radius).
 
+    ``check_radius`` (``irfe.coarse_check_radius``): the pose handed to the main pass is the
+    identity where that puts more of P's upright keypoints (:data:`CHECK_MAX_NZ`) within
+    ``check_radius`` of a point of Q than the fitted pose does, by :data:`CHECK_MARGIN` of
+    them (:func:`consensus`), else the fitted pose; ``dq`` is the fit either way (what
+    training supervises).
+
     forward(p ``[B, M, 3]``, f ``[B, M, c']``, q_points, g, normals ``[B, M, 4]``) ->
     ``(dq, T [B, 4, 4] float64, q_hat [B, M', 3], valid [B, M'], p' [B, M', 3])`` with
-    ``M' = ceil(M / stride)`` and ``p'`` the keypoints it used.
+    ``T`` the start of the main pass, ``M' = ceil(M / stride)`` and ``p'`` the keypoints
+    it used.
     """
 
     def __init__(self, c: int, widths: Sequence[int], k: int, radius: float, hidden: int,
-                 stride: int = 2, backend: str = "auto", plane: tuple[int, float] | None = None):  # fmt: skip
+                 stride: int = 2, backend: str = "auto", plane: tuple[int, float] | None = None,
+                 check_radius: float | None = None):  # fmt: skip
         super().__init__()
         self.stride = int(stride)
+        self.check_radius = None if check_radius is None else float(check_radius)
         self.flow = FlowEmbedding(c, widths, k, radius, backend)
         width = self.flow.out_dim + 4
         self.head = KabschHead(width, hidden) if plane is None else PlaneHead(width, hidden, *plane)
@@ -252,11 +271,30 @@ class CoarseStage(nn.Module):
     def forward(self, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
                 normals: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
         s = self.stride
+        keypoints, keypoint_normals = p, normals
         p, f, normals = p[:, ::s], f[:, ::s], normals[:, ::s]
         e, q_hat, valid = self.flow(p, f, q_points, g)
         n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
         dq, _, T, _ = fit_pose(self.head, torch.cat([e, n_feat], dim=-1), p, q_hat, valid, normals[..., :3])
+        if self.check_radius is not None:
+            eye = torch.eye(4, dtype=T.dtype, device=T.device).expand_as(T)
+            upright = keypoint_normals[..., 2].abs() < CHECK_MAX_NZ  # walls, poles, cars
+            moved = consensus(keypoints, q_points, T, self.check_radius, upright)
+            still = consensus(keypoints, q_points, eye, self.check_radius, upright)
+            T = torch.where((still > moved + CHECK_MARGIN)[:, None, None], eye, T)
         return dq, T, q_hat, valid, p
+
+
+@torch.no_grad()
+def consensus(p: Tensor, q_points: Tensor, T_p_q: Tensor, radius: float, mask: Tensor | None = None) -> Tensor:
+    """The share of points ``p [B, M, 3]`` (in P's frame; those of ``mask [B, M]`` when
+    given) that ``T_p_q [B, 4, 4]`` puts within ``radius`` of a point of ``q_points
+    [B, N, 3]`` -> ``[B]`` (0 where no point is masked)."""
+    x = into_q(p, T_p_q).to(q_points.dtype)
+    nearest = gather_points(q_points, knn_query(q_points, x, 1))[:, :, 0]  # B x M x 3
+    hit = (nearest - x).norm(dim=-1) < radius
+    m = torch.ones_like(hit) if mask is None else mask
+    return (hit & m).sum(dim=1).float() / m.sum(dim=1).clamp_min(1).float()
 
 
 class RefineStage(nn.Module):
