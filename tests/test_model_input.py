@@ -170,6 +170,27 @@ def test_intensity_weights_get_8bit_intensities_on_their_scale(tmp_path, rng):
     assert b[:, 3].max() <= 1.0
 
 
+def test_the_pipeline_gives_the_datasets_intensity_scale_to_the_network(tmp_path, rng, recwarn):
+    from eliot_lo.io.dataset import InMemoryDataset
+    from eliot_lo.odometry.learned import EliotEstimator
+    from eliot_lo.odometry.pipeline import OdometryPipeline
+
+    path = _weights(tmp_path, "small_flow", **{**C2F_TINY, "irfe": {"mode": "knn", "k": 16, "mlp": [32, 32], "q_points": 256}})
+    scans = [street_cloud(rng, 3000) for _ in range(3)]
+    for s in scans:
+        s[:, 3] = rng.uniform(0, 100, len(s))  # a driver's 0-100 percent scale: no auto rule knows it
+
+    def scale(dataset_scale, setting="auto"):
+        est = EliotEstimator(EliotConfig(weights=path, device="cpu", precision="fp32", intensity_scale=setting))
+        OdometryPipeline(InMemoryDataset(scans, intensity_scale=dataset_scale), est, progress=False).run()
+        return est.config()["intensity_scale_resolved"]
+
+    assert scale(100.0) == 100.0
+    assert not [w for w in recwarn if "divided by" in str(w.message)]  # declared, so no guess to warn of
+    assert scale(100.0, setting=50.0) == 50.0  # the method's own setting wins
+    assert scale(None) == 255.0  # undeclared: the auto rule
+
+
 def test_weights_of_another_input_contract_are_refused_naming_the_file(tmp_path):
     path = _weights(tmp_path, "small_c2f", **{**C2F_TINY, "input": {"num_points": 512, "in_features": 2}})
     with pytest.raises(EliotError, match="2 point features") as exc:

@@ -273,6 +273,11 @@ class Estimator(abc.ABC):
         self._skipped.clear()
         self._reset()
 
+    def expect_intensity_scale(self, scale: float | None) -> None:
+        """The stored intensity that means full reflectance in the scans to come (a dataset's
+        ``intensity_scale``; None: unknown), told by the pipeline before the first frame.
+        Methods that do not read intensity ignore it."""
+
     def config(self) -> dict[str, Any]:
         """The resolved settings of the method (JSON-serialisable), written to results."""
         return {"method": self.name}

@@ -56,7 +56,7 @@ from pydantic import Field
 from eliot_lo.core.geometry import inverse, rotation_angle, transform_points
 from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.classic import KissICPConfig, kiss_icp_config, kiss_icp_frame, require_kiss_icp
-from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
+from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, ReadsIntensity
 
 __all__ = ["EliotKissConfig", "EliotKissEstimator", "SAME_MINIMUM"]
 
@@ -101,7 +101,7 @@ def _within(A: np.ndarray, B: np.ndarray, t_max: float, r_max: float) -> bool:
     return t < t_max and r < r_max
 
 
-class EliotKissEstimator(Estimator):
+class EliotKissEstimator(ReadsIntensity, Estimator):
     """KISS-ICP whose registration starts where the rule of the module docstring says."""
 
     name = "eliot_kiss"

@@ -69,6 +69,7 @@ __all__ = [
     "EliotGicpConfig",
     "EliotGicpEstimator",
     "EliotPredictor",
+    "ReadsIntensity",
     "SHIPPED_WEIGHTS",
     "auto_intensity_scale",
     "shipped_weights",
@@ -191,6 +192,12 @@ class EliotPredictor:
                            **budget_options(inp))
         return np.ascontiguousarray(out, dtype=np.float32)
 
+    def expect_intensity_scale(self, scale: float | None) -> None:
+        """A dataset's declared intensity scale replaces the ``auto`` rule (an explicit
+        ``intensity_scale`` setting wins over both; None: the rule decides)."""
+        if self.cfg.intensity_scale == "auto" and scale is not None and self.in_features > 0:
+            self.intensity_scale = float(scale)
+
     def _intensity(self, points: np.ndarray) -> np.ndarray:
         """The scan with its intensity on the model's input scale (see ``intensity_scale``):
         dropped (x, y, z only) for weights without intensity."""
@@ -257,7 +264,17 @@ class EliotPredictor:
         return out
 
 
-class EliotEstimator(FrameToFrameEstimator):
+class ReadsIntensity:
+    """For estimators whose network is ``self.net`` (an :class:`EliotPredictor`): the
+    dataset's intensity scale goes to it (:meth:`Estimator.expect_intensity_scale`)."""
+
+    net: EliotPredictor
+
+    def expect_intensity_scale(self, scale: float | None) -> None:
+        self.net.expect_intensity_scale(scale)
+
+
+class EliotEstimator(ReadsIntensity, FrameToFrameEstimator):
     """ELiOT frame to frame with cached features; see the module docs."""
 
     name = "eliot"
@@ -318,7 +335,7 @@ def _same_minimum(A: np.ndarray, B: np.ndarray) -> bool:
     return bool(np.linalg.norm(D[:3, 3]) < SAME_MINIMUM[0] and np.degrees(rotation_angle(D)) < SAME_MINIMUM[1])
 
 
-class EliotGicpEstimator(FrameToFrameEstimator):
+class EliotGicpEstimator(ReadsIntensity, FrameToFrameEstimator):
     """ELiOT's ``T_{k-1}_k`` refined by GICP (scan ``k`` against scan ``k-1``)."""
 
     name = "eliot_gicp"

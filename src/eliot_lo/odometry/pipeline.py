@@ -191,6 +191,7 @@ class OdometryPipeline:
 
         est = self.estimator
         est.reset()
+        est.expect_intensity_scale(self.dataset.intensity_scale)
         n = self.num_frames
         time_ms = np.zeros(n)
         messages: dict[int, str] = {}
