@@ -207,6 +207,12 @@ def test_as_scan_rejects_non_physical_coordinates():
         as_scan(pts)
     pts[3, 1] = np.nan  # a no-return point is dropped, not an error
     assert len(as_scan(pts)) == 19
+    pts[3, 1] = 0.0
+    pts[:, 3] = 65535.0  # 16-bit intensities beyond the coordinate bound are no coordinates
+    assert len(as_scan(pts)) == 20
+    pts[5, 2] = -2e4
+    with pytest.raises(EliotError, match="1 of 20 points"):
+        as_scan(pts)
 
 
 # ------------------------------------------------------------------ output paths up front

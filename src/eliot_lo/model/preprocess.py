@@ -43,6 +43,7 @@ def prepare_scan(
     ground_z: float = -1.2,
     budget: str = "random",
     voxel_size: float = 0.3,
+    finite: bool = False,
 ) -> np.ndarray | torch.Tensor:
     """A scan ``(N, 3 | 4+)`` -> ``(num_points, 4)`` float32 (numpy in, numpy out; torch in,
     torch out on the same device).
@@ -61,6 +62,9 @@ def prepare_scan(
        budget is :func:`voxel_budget` instead (no draw: ``seed``, ``generator`` and
        ``ground_share`` are not used).
 
+    ``finite=True``: the caller guarantees that every value is finite (a scan validated by
+    :func:`eliot_lo.odometry.base.as_scan`); step 1 is skipped.
+
     A 3-column input gets a zero intensity column; extra columns beyond 4 are dropped.
     The draw uses ``generator``, else ``np.random.default_rng(seed)``. Raises
     :class:`EliotError` for a malformed array, an empty scan (0 points), or when no point is
@@ -78,9 +82,12 @@ def prepare_scan(
     arr = arr[:, :4]
     if not np.issubdtype(arr.dtype, np.floating):
         arr = arr.astype(np.float32)
-    finite = np.isfinite(arr)
-    # the row-wise test is slow on (N, 4); most scans are entirely finite
-    keep = np.ones(len(arr), dtype=bool) if finite.all() else finite.all(axis=1)
+    if finite:
+        keep = np.ones(len(arr), dtype=bool)
+    else:
+        ok = np.isfinite(arr)
+        # the row-wise test is slow on (N, 4); most scans are entirely finite
+        keep = np.ones(len(arr), dtype=bool) if ok.all() else ok.all(axis=1)
     n_finite = int(keep.sum())
     if min_range is not None or max_range is not None:
         keep &= range_mask(arr[:, :3].astype(np.float32, copy=False), min_range, max_range, squared=True)

@@ -84,7 +84,11 @@ def as_scan(points: np.ndarray, *, min_points: int = 1, what: str = "scan") -> n
     if not np.isfinite(pts).all():
         pts = pts[np.isfinite(pts).all(axis=1)]
     xyz = pts[:, :3]
-    if len(pts) and max(-float(xyz.min()), float(xyz.max())) > MAX_COORDINATE:
+    # the bound over the whole contiguous array first (intensities rarely pass 1e4), the
+    # strided x, y, z columns only when it is exceeded
+    if len(pts) and max(-float(pts.min()), float(pts.max())) > MAX_COORDINATE and (
+        max(-float(xyz.min()), float(xyz.max())) > MAX_COORDINATE
+    ):
         absurd = int(np.count_nonzero(np.abs(xyz).max(axis=1) > MAX_COORDINATE))
         raise EliotError(
             f"{what}: {absurd} of {len(pts)} points lie beyond {MAX_COORDINATE:g} m "

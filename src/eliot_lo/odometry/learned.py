@@ -189,7 +189,7 @@ class EliotPredictor:
         self._frame += 1
         points = self._intensity(points)
         out = prepare_scan(points, self.num_points, seed=seed, min_range=inp.min_range, max_range=inp.max_range,
-                           **budget_options(inp))
+                           finite=True, **budget_options(inp))  # fmt: skip
         return np.ascontiguousarray(out, dtype=np.float32)
 
     def expect_intensity_scale(self, scale: float | None) -> None:
