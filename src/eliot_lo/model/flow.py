@@ -46,7 +46,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix
+from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix, quat_translation_to_dual_quat
 from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
 
 __all__ = [
@@ -168,6 +168,12 @@ def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Ten
     Computed in float64: the 4x4 eigenproblem is tiny, and float32 loses the last
     milliradians of a fit over points 30 m away.
     """
+    return horn_fit(src, dst, w, eps)[0]
+
+
+def horn_fit(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> tuple[Tensor, Tensor]:
+    """:func:`weighted_horn` -> ``(T [B, 4, 4], dq [B, 8])``, the dual quaternion from the
+    fit's own rotation quaternion (no conversion back from ``R``)."""
     src, dst, w = src.double(), dst.double(), w.double()
     wn = w / w.sum(dim=1, keepdim=True).clamp_min(eps)
     cs = (wn[..., None] * src).sum(dim=1)  # B x 3
@@ -192,7 +198,7 @@ def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Ten
     T[:, :3, :3] = R
     T[:, :3, 3] = t
     T[:, 3, 3] = 1.0
-    return T
+    return T, quat_translation_to_dual_quat(q, t)
 
 
 class KabschHead(nn.Module):
@@ -212,8 +218,8 @@ class KabschHead(nn.Module):
         with torch.autocast(tokens.device.type, enabled=False):
             w = nn.functional.softplus(self.mlp(tokens.float())[..., 0]) * valid.float()
             w = w + 1e-6 * valid.float()  # never all-zero while one keypoint is valid
-            T = weighted_horn(q_hat, p, w)
-            dq = matrix_to_dual_quat(T).float()
+            T, dq = horn_fit(q_hat, p, w)
+            dq = dq.float()
         return dq, w, T
 
 
@@ -419,8 +425,8 @@ class PlaneHead(nn.Module):
         with torch.autocast(tokens.device.type, enabled=False):
             v = valid.double()
             w = (nn.functional.softplus(self.mlp(tokens.float())).double() + 1e-6) * v[..., None]
-            T = weighted_horn(q_hat, p, w[..., 0])
-            dq_kabsch = matrix_to_dual_quat(T).float()
+            T, dq_kabsch = horn_fit(q_hat, p, w[..., 0])
+            dq_kabsch = dq_kabsch.float()
             src, dst, n = q_hat.double(), p.double(), normals.double()
             for _ in range(self.iters):
                 T = point_to_plane_step(T, src, dst, n, w[..., 1], self.point_weight)

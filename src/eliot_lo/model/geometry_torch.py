@@ -153,8 +153,12 @@ def dual_quat_normalize(dq: Tensor, eps: float = 1e-6) -> Tensor:
 
 def matrix_to_dual_quat(T: Tensor) -> Tensor:
     """Rigid transforms ``(..., 4, 4)`` -> canonical unit dual quaternions ``(..., 8)``."""
-    qr = matrix_to_quat(T[..., :3, :3])
-    t = T[..., :3, 3]
+    return quat_translation_to_dual_quat(matrix_to_quat(T[..., :3, :3]), T[..., :3, 3])
+
+
+def quat_translation_to_dual_quat(qr: Tensor, t: Tensor) -> Tensor:
+    """A unit rotation quaternion ``(..., 4)`` (``w >= 0``) and a translation ``(..., 3)``
+    -> the dual quaternion ``(..., 8)`` of "rotate, then translate"."""
     tq = torch.cat([torch.zeros_like(t[..., :1]), t], dim=-1)
     return torch.cat([qr, 0.5 * quat_multiply(tq, qr)], dim=-1)
 
