@@ -1,4 +1,5 @@
-"""Options shared by the ``eliot`` commands that run odometry: ``--threads`` and ``--frames``.
+"""Options shared by the ``eliot`` commands that run odometry: ``--threads``, ``--frames``,
+``--rerun`` and ``--visualize``.
 
 Threads. Every method gets ``--threads`` CPU threads (the rule and the default of
 :mod:`eliot_lo.threads`): torch's intra-op threads for ELiOT, ``num_threads`` of small_gicp
@@ -10,6 +11,11 @@ Frames. ``--frames A:B`` means the same everywhere (``eliot simulate``, ``demo``
 ``odometry``): frames A to B-1 of the sequence, either side may be left out (``100:``,
 ``:50``); it is parsed by :func:`eliot_lo.io.frames.parse_frames`. ``--max-frames N``
 is the count ``0:N``.
+
+Recording. ``--rerun FILE.rrd`` writes a rerun recording of the runs (``odometry``,
+``benchmark``, ``demo``; :mod:`eliot_lo.odometry.recording`), ``--visualize`` streams them
+to a viewer it spawns where a display exists; both are checked before any work
+(:func:`eliot_lo.odometry.recording.check_recording`).
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ __all__ = ["check_frames", "frame_range"]
 
 THREADS_HELP = "CPU threads per method (torch, small_gicp, KISS-ICP); 0: all cores. Default 1: never oversubscribes."
 FRAMES_HELP = "Frame range A:B (B exclusive; either side may be left out), as in eliot simulate."
+RERUN_HELP = "Write a rerun recording (.rrd) of the run: scans, trajectories, errors (extra 'rerun')."
+VISUALIZE_HELP = "Show the run live in a rerun viewer it spawns (needs a display; extra 'rerun')."
 
 
 def check_frames(text: str | None) -> str | None:

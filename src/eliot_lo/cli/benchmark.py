@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import THREADS_HELP
+from eliot_lo.cli._options import RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
 
 
 def benchmark(
@@ -33,22 +33,27 @@ def benchmark(
     device: Annotated[str | None, typer.Option("--device", help="Device of the learned methods.")] = None,
     threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress bars.")] = True,
+    rerun: Annotated[Path | None, typer.Option("--rerun", help=RERUN_HELP)] = None,
+    visualize: Annotated[bool, typer.Option("--visualize", help=VISUALIZE_HELP)] = False,
 ) -> int:
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
 
     from eliot_lo.io.paths import check_output_dir, check_output_file
     from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.recording import check_recording
     from eliot_lo.odometry.registry import RunFlags
     from eliot_lo.threads import restoring_torch_threads
 
     check_output_file(json_path, "--json", inputs=[data, config, weights])
     check_output_file(markdown, "--markdown", inputs=[data, config, weights])
     check_output_dir(out, "--out", overwrite=overwrite, inputs=[data, config, weights])
+    check_recording(rerun, visualize, inputs=[data, config, weights, json_path, markdown])
     console = Console(stderr=True)
     with restoring_torch_threads():
         report = run_benchmark(
-            data, sequences, methods, method_options=config, flags=RunFlags(weights=weights, device=device, threads=threads),
+            data, sequences, methods, method_options=config,
+            flags=RunFlags(weights=weights, device=device, threads=threads, rerun=rerun, visualize=visualize),
             max_frames=max_frames, out_dir=out, overwrite=overwrite, progress=progress, console=console,
         )
     out = Console()

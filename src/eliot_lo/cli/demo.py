@@ -20,7 +20,7 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import THREADS_HELP
+from eliot_lo.cli._options import RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
 
 DEFAULT_METHODS = "gicp,icp_pt2pl,icp_pt2pt,kiss_icp"
 
@@ -48,6 +48,8 @@ def demo(
     azimuth_bins: Annotated[int, typer.Option(min=64, help="Azimuth steps per revolution of the simulated 64-beam LiDAR.")] = 1024,
     seed: Annotated[int, typer.Option(help="World and sensor-noise seed.")] = 0,
     threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
+    rerun: Annotated[Path | None, typer.Option("--rerun", help=RERUN_HELP)] = None,
+    visualize: Annotated[bool, typer.Option("--visualize", help=VISUALIZE_HELP)] = False,
 ) -> None:
     """Simulate a KITTI-like sequence, run odometry methods on it and print the comparison table."""
     from rich.console import Console
@@ -56,12 +58,14 @@ def demo(
     from eliot_lo.io.paths import check_output_dir
     from eliot_lo.errors import EliotError
     from eliot_lo.odometry.benchmark import parse_list, run_benchmark
+    from eliot_lo.odometry.recording import check_recording
     from eliot_lo.odometry.registry import LEARNED_METHODS, RunFlags, method_name
     from eliot_lo.sim import load_trajectory, simulate_sequence
     from eliot_lo.sim.trajectory import simulated_sequence_id
     from eliot_lo.threads import restoring_torch_threads
 
     check_output_dir(out, "--out")  # the demo replaces its own data/ and results/ in it
+    check_recording(rerun, visualize, inputs=[out / "data", out / "results"])
     method_list = parse_list([method_name(m) for m in parse_list(methods)])  # the table's names, once each
     if learned is False:
         if weights is not None:
@@ -94,7 +98,8 @@ def demo(
     console.print(f"[bold]2/3[/] running {', '.join(method_list)}" + (f" (ELiOT weights: {weights})" if learned else ""))
     with restoring_torch_threads():
         report = run_benchmark(
-            data_root, [seq], method_list, flags=RunFlags(weights=weights, threads=threads), out_dir=out / "results",
+            data_root, [seq], method_list, out_dir=out / "results",
+            flags=RunFlags(weights=weights, threads=threads, rerun=rerun, visualize=visualize),
             overwrite=True, progress=True, console=console,
         )
 

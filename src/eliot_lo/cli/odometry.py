@@ -6,8 +6,9 @@ ROS 2 bag folder with PointCloud2 scans (``--topic``). The results folder is des
 :mod:`eliot_lo.odometry.results`. ``-c`` gives the method's settings, or replays a results
 folder's ``config.yaml``; the method's settings come from
 :func:`eliot_lo.odometry.registry.resolve` (a flag overrides a setting only when it is
-given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads`` and
-``--frames`` are described in :mod:`eliot_lo.cli._options`.
+given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads``,
+``--frames``, ``--rerun`` and ``--visualize`` are described in :mod:`eliot_lo.cli._options`.
+``--save-map`` adds ``map.ply`` to the results folder (:mod:`eliot_lo.odometry.mapping`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import FRAMES_HELP, THREADS_HELP
+from eliot_lo.cli._options import FRAMES_HELP, RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
+from eliot_lo.odometry.mapping import DEFAULT_MAX_POINTS, DEFAULT_VOXEL_SIZE
 
 
 def odometry(
@@ -46,11 +48,26 @@ def odometry(
     ] = None,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG figures when ground truth exists.")] = True,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
+    save_map: Annotated[
+        bool, typer.Option("--save-map", help="Write map.ply: the scans placed by the estimated poses, voxel-downsampled.")
+    ] = False,
+    map_voxel: Annotated[
+        float, typer.Option("--map-voxel", min=0.001, help="Voxel size of the map (m): one point per cube.")
+    ] = DEFAULT_VOXEL_SIZE,
+    map_max_points: Annotated[
+        int, typer.Option("--map-max-points", min=1, help="Most points of the map; beyond, the voxel size grows (warned).")
+    ] = DEFAULT_MAX_POINTS,
+    rerun: Annotated[Path | None, typer.Option("--rerun", help=RERUN_HELP)] = None,
+    visualize: Annotated[bool, typer.Option("--visualize", help=VISUALIZE_HELP)] = False,
 ) -> int:
     """Run LiDAR odometry with one method and write poses, config, timings, metrics and plots."""
+    from contextlib import nullcontext
+
     from rich.console import Console
 
     from eliot_lo.cli._options import frame_range
+    from eliot_lo.odometry.mapping import MapSettings
+    from eliot_lo.odometry.recording import check_recording
     from eliot_lo.io.paths import check_not_input, check_output_dir, dataset_inputs
     from eliot_lo.io.factory import open_dataset
     from eliot_lo.odometry.pipeline import OdometryPipeline
@@ -59,17 +76,25 @@ def odometry(
     from eliot_lo.threads import resolve as resolve_threads
 
     check_output_dir(out, "--out", overwrite=overwrite)
-    flags = RunFlags(weights=weights, device=device, batch_size=batch_size, threads=threads)
+    check_recording(rerun, visualize, inputs=[data, config, weights])
+    flags = RunFlags(
+        weights=weights, device=device, batch_size=batch_size, threads=threads,
+        map=MapSettings(voxel_size=map_voxel, max_points=map_max_points) if save_map else None,
+        rerun=rerun, visualize=visualize,
+    )
     key, settings = resolve(method, config, flags)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:
-        check_not_input(out, "--out", [config, weights, *dataset_inputs(data, dataset)], folder=True)
+        inputs = [config, weights, *dataset_inputs(data, dataset)]
+        check_not_input(out, "--out", inputs, folder=True)
+        check_recording(rerun, visualize, inputs=inputs)
         selection = frame_range(frames, len(dataset))
-        with restoring_torch_threads():
+        with restoring_torch_threads(), flags.recording() or nullcontext() as recording:
             estimator = make_estimator(key, settings)
             pipe = OdometryPipeline(
                 dataset, estimator, out, frames=selection, max_frames=max_frames, max_skipped=max_skipped,
                 overwrite=overwrite, progress=progress, plots=plots, console=Console(stderr=True),
+                map=flags.map, recording=recording,
                 run_config={"command": {
                     "data": str(data), "method": key, "sequence": sequence, "topic": topic,
                     "frames": frames, "max_frames": max_frames, "threads": resolve_threads(threads, ODOMETRY_THREADS),
@@ -94,6 +119,9 @@ def odometry(
             f"ATE after SE(3) alignment {f(summary['ate_rmse'], ' m')} ({summary['segments']} segments)"
         )
     out_console.print(line, highlight=False)
-    out_console.print(f"results: {out}", highlight=False)
+    if res.map_summary is not None:
+        m = res.map_summary
+        out_console.print(f"map: {m['points']} points at voxel size {m['voxel_size']:.3g} m", highlight=False)
+    out_console.print(f"results: {out}" + (f", recording: {rerun}" if rerun is not None else ""), highlight=False)
     return 0
 

@@ -144,8 +144,12 @@ def run_benchmark(
     every method), all validated before anything runs. ``out_dir``: also
     write every run's results folder to ``out_dir/METHOD/SEQ``; a non-empty one is refused
     before anything runs, unless ``overwrite`` (then it is replaced). Sequences and methods
-    named twice (``7,07``; ``gicp,GICP``) run once.
+    named twice (``7,07``; ``gicp,GICP``) run once. ``flags.rerun`` / ``flags.visualize``:
+    one rerun recording of every run (:mod:`eliot_lo.odometry.recording`), committed when
+    the benchmark succeeds; ``flags.map``: every run's map (``map.ply`` of its folder).
     """
+    from contextlib import nullcontext
+
     from eliot_lo.core.metrics import merge_reports
     from eliot_lo.io.factory import open_sequences
     from eliot_lo.io.kitti import sequence_name
@@ -157,6 +161,7 @@ def run_benchmark(
     meths = _unique(method_name(m) for m in parse_list(methods))
     if not seqs or not meths:
         raise EliotError("the benchmark needs at least one sequence and one method")
+    flags = flags or RunFlags()
     settings = resolve_many(meths, method_options, flags)  # refused now, not later
     if out_dir is not None and not overwrite:  # refuse now, not after the first methods ran
         for m in meths:
@@ -167,46 +172,47 @@ def run_benchmark(
     per_sequence: dict[str, dict[str, dict[str, Any]]] = {}
     summary: dict[str, dict[str, Any]] = {}
     configs: dict[str, Any] = {}
-    for m in meths:
-        estimator = make_estimator(m, settings[m])
-        configs[m] = estimator.config()
-        runs, per_sequence[m] = [], {}
-        total_ms, total_frames = 0.0, 0
-        for s, ds in datasets.items():
-            pipe = OdometryPipeline(
-                ds, estimator, None if out_dir is None else Path(out_dir) / m / s,
-                max_frames=max_frames, overwrite=overwrite, progress=progress, plots=out_dir is not None,
-                console=console,
-            )
-            res = pipe.run()
-            runs.append(res.report)  # the run's own metric, in the devkit's frame
-            ok = ~res.skipped
-            total_ms += float(res.time_ms[ok].sum())
-            total_frames += int(ok.sum())
-            per_sequence[m][s] = {"frames": len(res.poses), "skipped": int(res.skipped.sum()), "ms_per_frame": res.ms_per_frame}
-        report = merge_reports(runs)
-        t_list, r_list = [], []
-        for s in seqs:
-            sr = report.sequences[s]
-            per_sequence[m][s].update(
-                t_rel=sr.t_rel, r_rel=sr.r_rel, segments=sr.segments, ate_rmse=sr.ate_rmse,
-                rpe_trans_rmse=sr.rpe.trans_rmse, rpe_rot_rmse=sr.rpe.rot_rmse,
-            )
-            t_list.append(sr.t_rel)
-            r_list.append(sr.r_rel)
-        ms = total_ms / total_frames if total_frames else float("nan")
-        summary[m] = {
-            "t_rel": report.pooled.t_rel,
-            "r_rel": report.pooled.r_rel,
-            "segments": report.pooled.num_segments,
-            "mean_of_sequences": {
-                "t_rel": float(np.nanmean(t_list)) if np.isfinite(t_list).any() else None,
-                "r_rel": float(np.nanmean(r_list)) if np.isfinite(r_list).any() else None,
-            },
-            "ms_per_frame": ms,
-            "hz": 1000.0 / ms if ms > 0 else float("nan"),
-            "frames": total_frames,
-        }
+    with flags.recording() or nullcontext() as recording:
+        for m in meths:
+            estimator = make_estimator(m, settings[m])
+            configs[m] = estimator.config()
+            runs, per_sequence[m] = [], {}
+            total_ms, total_frames = 0.0, 0
+            for s, ds in datasets.items():
+                pipe = OdometryPipeline(
+                    ds, estimator, None if out_dir is None else Path(out_dir) / m / s,
+                    max_frames=max_frames, overwrite=overwrite, progress=progress, plots=out_dir is not None,
+                    console=console, map=flags.map, recording=recording,
+                )
+                res = pipe.run()
+                runs.append(res.report)  # the run's own metric, in the devkit's frame
+                ok = ~res.skipped
+                total_ms += float(res.time_ms[ok].sum())
+                total_frames += int(ok.sum())
+                per_sequence[m][s] = {"frames": len(res.poses), "skipped": int(res.skipped.sum()), "ms_per_frame": res.ms_per_frame}
+            report = merge_reports(runs)
+            t_list, r_list = [], []
+            for s in seqs:
+                sr = report.sequences[s]
+                per_sequence[m][s].update(
+                    t_rel=sr.t_rel, r_rel=sr.r_rel, segments=sr.segments, ate_rmse=sr.ate_rmse,
+                    rpe_trans_rmse=sr.rpe.trans_rmse, rpe_rot_rmse=sr.rpe.rot_rmse,
+                )
+                t_list.append(sr.t_rel)
+                r_list.append(sr.r_rel)
+            ms = total_ms / total_frames if total_frames else float("nan")
+            summary[m] = {
+                "t_rel": report.pooled.t_rel,
+                "r_rel": report.pooled.r_rel,
+                "segments": report.pooled.num_segments,
+                "mean_of_sequences": {
+                    "t_rel": float(np.nanmean(t_list)) if np.isfinite(t_list).any() else None,
+                    "r_rel": float(np.nanmean(r_list)) if np.isfinite(r_list).any() else None,
+                },
+                "ms_per_frame": ms,
+                "hz": 1000.0 / ms if ms > 0 else float("nan"),
+                "frames": total_frames,
+            }
     settings = {
         "data_root": str(data_root),
         "max_frames": max_frames,

@@ -26,6 +26,12 @@ The loop is the estimator base's (:meth:`Estimator.register_many`, one frame at 
 same rules however the run is batched. Ground truth is scored in the devkit's frame
 (:func:`eliot_lo.io.kitti.kitti_evaluate_lidar`) and the results folder is written by
 :func:`eliot_lo.odometry.results.write_results` (described in :mod:`eliot_lo.odometry.results`).
+
+Two optional outputs follow the run frame by frame, outside the timed registration (a
+frame's pose is final once registered): the map (``map``,
+:class:`~eliot_lo.odometry.mapping.VoxelMap`: the frames registered ``ok``, placed by their
+estimated poses; :attr:`OdometryResult.map_points`, ``map.ply``) and a rerun recording
+(``recording``, :class:`~eliot_lo.odometry.recording.Recording`).
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import Dataset, as_dataset, location
 from eliot_lo.io.paths import check_output_dir
 from eliot_lo.odometry.base import Estimator
+from eliot_lo.odometry.mapping import MapSettings, VoxelMap
 from eliot_lo.odometry.results import (
     OdometryResult,
     output_frames,
@@ -72,6 +79,9 @@ class OdometryPipeline:
     with the running rate in Hz. ``plots``: write PNG figures when ground truth exists.
     ``run_config``: extra entries for ``config.yaml`` (e.g. the command line).
     ``overwrite``: replace a non-empty ``out_dir`` (refused here, before any work, without).
+    ``map``: build the run's map with these settings (``map.ply`` of the results folder,
+    :attr:`OdometryResult.map_points`). ``recording``: an open
+    :class:`~eliot_lo.odometry.recording.Recording` to log the run into.
     """
 
     def __init__(
@@ -89,6 +99,8 @@ class OdometryPipeline:
         run_config: dict[str, Any] | None = None,
         console: Any = None,
         overwrite: bool = False,
+        map: MapSettings | None = None,
+        recording: Any = None,
     ):
         self.dataset = dataset = as_dataset(dataset)
         self.estimator = estimator
@@ -121,6 +133,8 @@ class OdometryPipeline:
         self.plots = plots
         self.run_config = dict(run_config or {})
         self._console = console
+        self.map_settings = map
+        self.recording = recording
 
     # ------------------------------------------------------------------ reading
 
@@ -208,6 +222,11 @@ class OdometryPipeline:
         drawn = 0.0
         poses = np.zeros((n, 4, 4))
         skipped = np.zeros(n, dtype=bool)
+        vmap = None if self.map_settings is None else VoxelMap(self.map_settings)
+        log = None if self.recording is None else self.recording.start_run(
+            method=est.name, sequence=str(self.dataset.sequence_id), first_frame=self.start,
+            timestamps=stamps_before, gt_poses=self._gt(),
+        )
         with progress:
             task = progress.add_task(est.name, total=n, hz="")
             for i in range(0, n, step):
@@ -224,6 +243,11 @@ class OdometryPipeline:
                     if outcome.error is not None:
                         self._skipped(k, outcome.error, messages)
                 total_ms += dt
+                for k, scan, outcome in zip(ids, frames, outcomes):  # untimed: the map, the recording
+                    if vmap is not None and outcome.status == "ok" and scan is not None:
+                        vmap.add(scan, outcome.pose)
+                    if log is not None:
+                        log.frame(k, scan, outcome.pose, outcome.status)
                 self._check_skipped(messages)
                 done = [k for k in range(ids.stop) if k not in messages]
                 hz = 1000.0 * len(done) / total_ms if total_ms > 0 and done else float("nan")
@@ -246,6 +270,8 @@ class OdometryPipeline:
             method=est.name, sequence=str(self.dataset.sequence_id),
             T_cam0_lidar=self.dataset.T_cam0_lidar, gt_poses=self._gt(),
         )
+        if vmap is not None:
+            result.map_points, result.map_summary = vmap.points(), vmap.summary()
         if result.gt_poses is not None:
             from eliot_lo.io.kitti import kitti_evaluate_lidar
 
@@ -256,7 +282,8 @@ class OdometryPipeline:
             result.config = run_config(
                 result, method=self.estimator.config(), dataset=self.dataset, extra=self.run_config,
                 pipeline={"first_frame": self.start, "max_frames": self.num_frames, "batch_size": self.batch_size,
-                          "max_skipped": self.max_skipped},
+                          "max_skipped": self.max_skipped,
+                          "map": None if self.map_settings is None else self.map_settings.model_dump()},
             )
             write_results(result, self.out_dir, overwrite=self.overwrite, plots=self.plots)
         return result

@@ -34,6 +34,12 @@ settings of one method, by one rule for every entry point (``eliot odometry``,
    (:func:`~eliot_lo.odometry.learned.shipped_weights`);
 4. the result is validated by the method's config class.
 
+The other :class:`RunFlags` are not method settings: ``map`` (``--save-map``: a
+:class:`~eliot_lo.odometry.mapping.MapSettings`, the run's ``map.ply``), ``rerun`` and
+``visualize`` (a :class:`~eliot_lo.odometry.recording.Recording` of the run). :func:`resolve`
+leaves them; the command hands them to the pipeline, and
+:func:`~eliot_lo.odometry.benchmark.run_benchmark` to each of its runs.
+
 :func:`resolve_many` does the same for several methods from one file mapping method names
 to settings. Unknown methods and unknown or invalid options raise
 :class:`~eliot_lo.errors.EliotError`.
@@ -54,6 +60,7 @@ from eliot_lo.odometry.classic import ClassicConfig, FrameToFrameICP, KissICPCon
 from eliot_lo.odometry.kiss_prior import EliotKissConfig, EliotKissEstimator
 from eliot_lo.odometry import learned
 from eliot_lo.odometry.learned import EliotConfig, EliotEstimator, EliotGicpConfig, EliotGicpEstimator
+from eliot_lo.odometry.mapping import MapSettings
 from eliot_lo.odometry.results import read_run_config
 
 __all__ = [
@@ -165,10 +172,25 @@ class RunFlags(BaseModel):
     device: str | None = Field(None, description="device of the learned methods")
     batch_size: int | None = Field(None, description="scans per batch of a method with a batched mode")
     threads: int | None = Field(None, description="CPU threads of the method (eliot_lo.threads.resolve)")
+    map: MapSettings | None = Field(None, description="write the run's map (map.ply) with these settings")
+    rerun: Path | None = Field(None, description="write a rerun recording (.rrd) of the run here")
+    visualize: bool = Field(False, description="stream the run to a rerun viewer it spawns (where a display exists)")
 
     def for_learned(self, learned: bool) -> RunFlags:
         """These flags for a method of a comparison: weights and device only for learned ones."""
         return self if learned else self.model_copy(update={"weights": None, "device": None})
+
+    @property
+    def recorded(self) -> bool:
+        """Whether the run is recorded with rerun (``rerun`` or ``visualize`` given)."""
+        return self.rerun is not None or self.visualize
+
+    def recording(self):
+        """The :class:`~eliot_lo.odometry.recording.Recording` these flags ask for, opened
+        (a context manager: committed when its block succeeds), or ``None``."""
+        from eliot_lo.odometry.recording import Recording
+
+        return Recording(self.rerun, visualize=self.visualize) if self.recorded else None
 
 
 class Resolved(NamedTuple):

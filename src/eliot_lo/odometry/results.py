@@ -14,13 +14,21 @@ folder or its ``velodyne/`` folder)::
                       says which
     poses_tum.txt     TUM text (timestamp tx ty tz qx qy qz qw), always the LiDAR frame
     poses.npy         (N, 4, 4) float64 T_world_lidar, always the LiDAR frame
+    gt_kitti.txt      with ground truth: the ground truth of the run's own frames, in the
+    gt_tum.txt        frame of poses_kitti.txt / poses_tum.txt and, like the estimate, from
+                      the run's first frame (its pose is the identity), so that
+                      ``evo_ape kitti gt_kitti.txt poses_kitti.txt`` (``evo_ape tum
+                      gt_tum.txt poses_tum.txt``) compares the same frames in one command
+    map.ply           with a map (--save-map): the registered scans placed by the estimated
+                      poses in the world frame of poses.npy, voxel-downsampled (binary PLY,
+                      x y z intensity float32; :mod:`eliot_lo.odometry.mapping`)
     config.yaml       method settings, dataset (with the frame range), pipeline settings,
                       output_frames, package versions
     frames.csv        frame (index in the dataset), timestamp, time_ms (registration only, I/O
                       excluded), status (ok, skipped, failed), message
     metrics.json      timing (ms/frame, Hz) and, with ground truth, the KITTI metric (t_rel,
                       r_rel, ATE after SE(3) alignment, RPE) from eliot_lo.core.metrics, in the
-                      devkit's frame
+                      devkit's frame; with a map, its points and final voxel size
     trajectory.png    top view, estimate vs ground truth (with ground truth; the estimate, which
                       starts at the identity, is drawn from the ground truth's first pose)
     errors.png        the devkit's error curves (when the path has >= 100 m segments)
@@ -82,6 +90,8 @@ class OdometryResult:
     gt_poses: np.ndarray | None = None  # (N, 4, 4) ground truth T_world_lidar of the run's frames
     report: Any = None  # the KITTI metric (eliot_lo.core.metrics.KittiReport) with ground truth
     config: dict[str, Any] = field(default_factory=dict)  # config.yaml
+    map_points: np.ndarray | None = None  # (M, 4) float32 the run's map (map.ply), or None
+    map_summary: dict[str, Any] | None = None  # the map's points and voxel size (metrics.json)
 
     @property
     def ms_per_frame(self) -> float:
@@ -102,6 +112,12 @@ class OdometryResult:
     def kitti_frame(self) -> str:
         """The frame of ``poses_kitti.txt`` and of the metric: ``camera`` with a calibration."""
         return "camera" if self.T_cam0_lidar is not None else "lidar"
+
+    @property
+    def gt_from_first(self) -> np.ndarray | None:
+        """The ground truth ``T_world_lidar`` of the run's frames from its first frame (the
+        identity there, as the estimate): what ``gt_kitti.txt`` / ``gt_tum.txt`` hold."""
+        return None if self.gt_poses is None else inverse(self.gt_poses[0]) @ self.gt_poses
 
 
 def versions() -> dict[str, str]:
@@ -134,10 +150,18 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
-def output_frames(T_cam0_lidar: Any) -> dict[str, str]:
-    """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``)."""
+def output_frames(T_cam0_lidar: Any, *, ground_truth: bool = False, map: bool = False) -> dict[str, str]:
+    """The frame of each pose file of a results folder (``config.yaml`` ``output_frames``);
+    ``ground_truth`` / ``map``: the folder has ``gt_*.txt`` / ``map.ply``."""
     kitti = "camera (KITTI cam0: Tr @ T_world_lidar @ inv(Tr))" if T_cam0_lidar is not None else "lidar (T_world_lidar)"
-    return {"poses_kitti.txt": kitti, "poses_tum.txt": "lidar (T_world_lidar)", "poses.npy": "lidar (T_world_lidar)"}
+    lidar = "lidar (T_world_lidar)"
+    out = {"poses_kitti.txt": kitti, "poses_tum.txt": lidar, "poses.npy": lidar}
+    if ground_truth:
+        first = ", from the run's first frame"
+        out |= {"gt_kitti.txt": kitti + first, "gt_tum.txt": lidar + first}
+    if map:
+        out["map.ply"] = "lidar (points in the world frame of poses.npy)"
+    return out
 
 
 @dataclass(frozen=True)
@@ -243,6 +267,8 @@ def run_metrics(result: OdometryResult, *, batch_size: int) -> dict[str, Any]:
             "rpe_rot_rmse": (seq.get("rpe") or {}).get("rot_rmse"),
             "frame": result.kitti_frame,
         }
+    if result.map_summary is not None:
+        metrics["map"] = result.map_summary
     return jsonable(metrics)
 
 
@@ -264,7 +290,9 @@ def run_config(
         },
         "pipeline": pipeline,
         "poses_kitti_frame": result.kitti_frame,
-        "output_frames": output_frames(result.T_cam0_lidar),
+        "output_frames": output_frames(
+            result.T_cam0_lidar, ground_truth=result.gt_poses is not None, map=result.map_points is not None
+        ),
         "versions": versions(),
         **extra,
     }
@@ -296,6 +324,17 @@ def _write_into(out: Path, result: OdometryResult, *, plots: bool) -> None:
     else:
         write_poses(out / "poses_kitti.txt", result.poses)
     write_tum(out / "poses_tum.txt", result.timestamps, result.poses)
+    gt = result.gt_from_first
+    if gt is not None:  # the run's own frames, in the frames of the estimate's files
+        if result.T_cam0_lidar is not None:
+            write_poses_camera_frame(out / "gt_kitti.txt", gt, result.T_cam0_lidar)
+        else:
+            write_poses(out / "gt_kitti.txt", gt)
+        write_tum(out / "gt_tum.txt", result.timestamps, gt)
+    if result.map_points is not None:
+        from eliot_lo.odometry.mapping import write_map
+
+        write_map(out / "map.ply", result.map_points)
     buf = io.BytesIO()
     np.save(buf, result.poses)
     atomic_write_bytes(out / "poses.npy", buf.getvalue())
