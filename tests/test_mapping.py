@@ -1,4 +1,4 @@
-"""The run's map (``eliot_lo.odometry.mapping``): voxel centroids, placement, the point cap,
+"""The run's map (``eliot_lo.mapping``): voxel centroids, placement, the point cap,
 ``--save-map`` end to end (map.ply read back by the package's reader and by trimesh)."""
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from eliot_lo.core.geometry import make_se3, rot_z
 from eliot_lo.errors import EliotError
 from eliot_lo.io.kitti import KittiSequence
 from eliot_lo.io.scans import read_scan
-from eliot_lo.odometry import mapping
-from eliot_lo.odometry.mapping import MapSettings, VoxelMap, build_map, voxel_downsample, write_map
+from eliot_lo import mapping
+from eliot_lo.mapping import MapSettings, VoxelMap, build_map, voxel_downsample, write_map
 
-from _helpers_cli import kitti_root, run  # noqa: F401 (fixture)
+from _helpers_cli import kitti_root, one_line_error, run  # noqa: F401 (fixture)
 from _helpers_street import street_drive
 
 
@@ -112,3 +112,16 @@ def test_without_save_map_no_map(kitti_root, tmp_path, capsys):
                      "--no-progress", "--no-plots")
     assert rc == 0, err
     assert not (out / "map.ply").exists() and "map" not in json.loads((out / "metrics.json").read_text())
+
+
+def test_help_names_the_defaults(capsys):
+    rc, printed, _ = run(capsys, "odometry", "--help")
+    assert rc == 0
+    text = " ".join(printed.replace("│", " ").split())
+    assert f"(default {mapping.DEFAULT_VOXEL_SIZE:g})" in text and f"(default {mapping.DEFAULT_MAX_POINTS})" in text
+
+
+def test_map_settings_without_save_map_are_refused(kitti_root, tmp_path, capsys):
+    rc, _, err = run(capsys, "odometry", kitti_root, "-s", "07", "--map-voxel", "0.5", "--out", tmp_path / "res")
+    one_line_error(rc, err, "--map-voxel and --map-max-points are settings of --save-map")
+    assert not (tmp_path / "res").exists()

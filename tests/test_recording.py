@@ -13,7 +13,7 @@ import pytest
 
 from eliot_lo.core.geometry import inverse, rotation_angle
 from eliot_lo.io.kitti import KittiSequence
-from eliot_lo.odometry.mapping import voxel_downsample
+from eliot_lo.mapping import voxel_downsample
 from eliot_lo.odometry.recording import RECORDING_VOXEL_SIZE
 
 from _helpers_cli import kitti_root, one_line_error, run  # noqa: F401 (fixture)

@@ -8,7 +8,7 @@ folder's ``config.yaml``; the method's settings come from
 :func:`eliot_lo.odometry.registry.resolve` (a flag overrides a setting only when it is
 given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads``,
 ``--frames``, ``--rerun`` and ``--visualize`` are described in :mod:`eliot_lo.cli._options`.
-``--save-map`` adds ``map.ply`` to the results folder (:mod:`eliot_lo.odometry.mapping`).
+``--save-map`` adds ``map.ply`` to the results folder (:mod:`eliot_lo.mapping`).
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from typing import Annotated
 import typer
 
 from eliot_lo.cli._options import FRAMES_HELP, RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
-from eliot_lo.odometry.mapping import DEFAULT_MAX_POINTS, DEFAULT_VOXEL_SIZE
 
 
 def odometry(
@@ -51,12 +50,13 @@ def odometry(
     save_map: Annotated[
         bool, typer.Option("--save-map", help="Write map.ply: the scans placed by the estimated poses, voxel-downsampled.")
     ] = False,
-    map_voxel: Annotated[
-        float, typer.Option("--map-voxel", min=0.001, help="Voxel size of the map (m): one point per cube.")
-    ] = DEFAULT_VOXEL_SIZE,
+    map_voxel: Annotated[  # the defaults are MapSettings' (eliot_lo.mapping: numpy, not imported for --help)
+        float | None, typer.Option("--map-voxel", min=0.001, help="Voxel size of the map in m, one point per cube (default 0.2).")
+    ] = None,
     map_max_points: Annotated[
-        int, typer.Option("--map-max-points", min=1, help="Most points of the map; beyond, the voxel size grows (warned).")
-    ] = DEFAULT_MAX_POINTS,
+        int | None,
+        typer.Option("--map-max-points", min=1, help="Most points of the map; beyond, the voxel size grows, warned (default 4000000)."),
+    ] = None,
     rerun: Annotated[Path | None, typer.Option("--rerun", help=RERUN_HELP)] = None,
     visualize: Annotated[bool, typer.Option("--visualize", help=VISUALIZE_HELP)] = False,
 ) -> int:
@@ -66,7 +66,7 @@ def odometry(
     from rich.console import Console
 
     from eliot_lo.cli._options import frame_range
-    from eliot_lo.odometry.mapping import MapSettings
+    from eliot_lo.mapping import MapSettings
     from eliot_lo.odometry.recording import check_recording
     from eliot_lo.io.paths import check_not_input, check_output_dir, dataset_inputs
     from eliot_lo.io.factory import open_dataset
@@ -76,10 +76,15 @@ def odometry(
     from eliot_lo.threads import resolve as resolve_threads
 
     check_output_dir(out, "--out", overwrite=overwrite)
+    if not save_map and (map_voxel is not None or map_max_points is not None):
+        from eliot_lo.errors import EliotError
+
+        raise EliotError("--map-voxel and --map-max-points are settings of --save-map, which is not given")
     check_recording(rerun, visualize, inputs=[data, config, weights])
     flags = RunFlags(
         weights=weights, device=device, batch_size=batch_size, threads=threads,
-        map=MapSettings(voxel_size=map_voxel, max_points=map_max_points) if save_map else None,
+        map=MapSettings(**{k: v for k, v in (("voxel_size", map_voxel), ("max_points", map_max_points)) if v is not None})
+        if save_map else None,
         rerun=rerun, visualize=visualize,
     )
     key, settings = resolve(method, config, flags)

@@ -29,7 +29,7 @@ same rules however the run is batched. Ground truth is scored in the devkit's fr
 
 Two optional outputs follow the run frame by frame, outside the timed registration (a
 frame's pose is final once registered): the map (``map``,
-:class:`~eliot_lo.odometry.mapping.VoxelMap`: the frames registered ``ok``, placed by their
+:class:`~eliot_lo.mapping.VoxelMap`: the frames registered ``ok``, placed by their
 estimated poses; :attr:`OdometryResult.map_points`, ``map.ply``) and a rerun recording
 (``recording``, :class:`~eliot_lo.odometry.recording.Recording`).
 """
@@ -46,7 +46,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import Dataset, as_dataset, location
 from eliot_lo.io.paths import check_output_dir
 from eliot_lo.odometry.base import Estimator
-from eliot_lo.odometry.mapping import MapSettings, VoxelMap
+from eliot_lo.mapping import MapSettings, VoxelMap
 from eliot_lo.odometry.results import (
     OdometryResult,
     output_frames,

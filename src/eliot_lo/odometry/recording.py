@@ -183,7 +183,7 @@ class RunLog:
     def frame(self, i: int, scan: np.ndarray | None, T_world_lidar: np.ndarray, status: str) -> None:
         """Log run frame ``i`` (dataset frame ``first_frame + i``): its ``scan`` (``None``:
         none to show), pose and ``status`` (``ok``, ``failed``, ``skipped``)."""
-        from eliot_lo.odometry.mapping import voxel_downsample
+        from eliot_lo.mapping import voxel_downsample
 
         rr, log = self._rr, self._stream.log
         T = np.asarray(T_world_lidar, dtype=np.float64)

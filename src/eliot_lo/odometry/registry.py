@@ -35,7 +35,7 @@ settings of one method, by one rule for every entry point (``eliot odometry``,
 4. the result is validated by the method's config class.
 
 The other :class:`RunFlags` are not method settings: ``map`` (``--save-map``: a
-:class:`~eliot_lo.odometry.mapping.MapSettings`, the run's ``map.ply``), ``rerun`` and
+:class:`~eliot_lo.mapping.MapSettings`, the run's ``map.ply``), ``rerun`` and
 ``visualize`` (a :class:`~eliot_lo.odometry.recording.Recording` of the run). :func:`resolve`
 leaves them; the command hands them to the pipeline, and
 :func:`~eliot_lo.odometry.benchmark.run_benchmark` to each of its runs.
@@ -60,7 +60,7 @@ from eliot_lo.odometry.classic import ClassicConfig, FrameToFrameICP, KissICPCon
 from eliot_lo.odometry.kiss_prior import EliotKissConfig, EliotKissEstimator
 from eliot_lo.odometry import learned
 from eliot_lo.odometry.learned import EliotConfig, EliotEstimator, EliotGicpConfig, EliotGicpEstimator
-from eliot_lo.odometry.mapping import MapSettings
+from eliot_lo.mapping import MapSettings
 from eliot_lo.odometry.results import read_run_config
 
 __all__ = [

@@ -21,7 +21,7 @@ folder or its ``velodyne/`` folder)::
                       gt_tum.txt poses_tum.txt``) compares the same frames in one command
     map.ply           with a map (--save-map): the registered scans placed by the estimated
                       poses in the world frame of poses.npy, voxel-downsampled (binary PLY,
-                      x y z intensity float32; :mod:`eliot_lo.odometry.mapping`)
+                      x y z intensity float32; :mod:`eliot_lo.mapping`)
     config.yaml       method settings, dataset (with the frame range), pipeline settings,
                       output_frames, package versions
     frames.csv        frame (index in the dataset), timestamp, time_ms (registration only, I/O
@@ -332,7 +332,7 @@ def _write_into(out: Path, result: OdometryResult, *, plots: bool) -> None:
             write_poses(out / "gt_kitti.txt", gt)
         write_tum(out / "gt_tum.txt", result.timestamps, gt)
     if result.map_points is not None:
-        from eliot_lo.odometry.mapping import write_map
+        from eliot_lo.mapping import write_map
 
         write_map(out / "map.ply", result.map_points)
     buf = io.BytesIO()

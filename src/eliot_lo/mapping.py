@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from eliot_lo.core.geometry import voxel_keys
+from eliot_lo.core.geometry import transform_points, voxel_keys
 from eliot_lo.errors import EliotError
 
 __all__ = [
@@ -77,10 +77,7 @@ def _placed(points: np.ndarray, T_world_lidar: np.ndarray | None) -> np.ndarray:
         raise EliotError(f"map: points must have shape (N, 4), got {pts.shape}")
     pts = pts[:, :4].astype(np.float64)
     pts = pts[np.isfinite(pts).all(axis=1)]
-    if T_world_lidar is not None:
-        T = np.asarray(T_world_lidar, dtype=np.float64)
-        pts[:, :3] = pts[:, :3] @ T[:3, :3].T + T[:3, 3]
-    return pts
+    return pts if T_world_lidar is None else transform_points(np.asarray(T_world_lidar, dtype=np.float64), pts)
 
 
 def voxel_downsample(points: np.ndarray, voxel_size: float, *, T_world_lidar: np.ndarray | None = None) -> np.ndarray:
