@@ -38,15 +38,15 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import Dataset, as_dataset, location
 from eliot_lo.io.paths import check_output_dir
-from eliot_lo.odometry.base import Estimator
 from eliot_lo.mapping import MapSettings, VoxelMap
+from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.results import (
     OdometryResult,
     output_frames,
@@ -54,6 +54,9 @@ from eliot_lo.odometry.results import (
     run_metrics,
     write_results,
 )
+
+if TYPE_CHECKING:
+    from eliot_lo.odometry.recording import Recording
 
 __all__ = [
     "DEFAULT_MAX_SKIPPED",
@@ -100,7 +103,7 @@ class OdometryPipeline:
         console: Any = None,
         overwrite: bool = False,
         map: MapSettings | None = None,
-        recording: Any = None,
+        recording: Recording | None = None,
     ):
         self.dataset = dataset = as_dataset(dataset)
         self.estimator = estimator

@@ -164,7 +164,8 @@ def make_estimator(method: str, config: BaseModel | None = None, **options: Any)
 
 
 class RunFlags(BaseModel):
-    """The run settings of a command line, each ``None`` when not given (see the module docs)."""
+    """The run settings of a command line, each ``None`` (``visualize``: ``False``) when not
+    given (see the module docs)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
