@@ -125,3 +125,15 @@ def test_map_settings_without_save_map_are_refused(kitti_root, tmp_path, capsys)
     rc, _, err = run(capsys, "odometry", kitti_root, "-s", "07", "--map-voxel", "0.5", "--out", tmp_path / "res")
     one_line_error(rc, err, "--map-voxel and --map-max-points are settings of --save-map")
     assert not (tmp_path / "res").exists()
+
+
+def test_save_map_cap_is_one_warning_line(kitti_root, tmp_path, capsys):
+    out = tmp_path / "res"
+    rc, printed, err = run(capsys, "odometry", kitti_root, "-s", "07", "-m", "gicp", "--max-frames", "4", "--save-map",
+                           "--map-max-points", "500", "--out", out, "--no-progress", "--no-plots")
+    assert rc == 0, err
+    (line,) = [x for x in err.splitlines() if "map:" in x]
+    assert line.startswith("eliot: warning: map: more than 500 points at voxel size 0.2 m; voxel size grown to")
+    pts = read_scan(out / "map.ply")
+    assert 0 < len(pts) <= 500
+    assert json.loads((out / "metrics.json").read_text())["map"]["voxel_size"] > 0.2

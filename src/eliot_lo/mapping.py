@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 DEFAULT_VOXEL_SIZE = 0.2  # m
-DEFAULT_MAX_POINTS = 4_000_000  # 64 MB of PLY; about 160 MB while the map is built
+DEFAULT_MAX_POINTS = 4_000_000  # 64 MB of PLY; 40 bytes a point while built, as much again pending
 GROWTH = 1.25  # the least factor by which a voxel size over the cap grows
 MERGE_POINTS = 1_000_000  # downsampled scan points gathered before a merge into the map
 
