@@ -51,7 +51,7 @@ def test_shipped_weights_track_a_held_out_drive(tmp_path, shipped):
 def test_shipped_weights_register_the_real_hdl32_pair(shipped):
     """The real HDL-32 pair of koide3/small_gicp (``tests/data/small_gicp_pair``, 0-255
     intensities, no-return points at the origin), read as a scan folder with the default
-    settings: the network alone is within 35 mm and 0.4 deg of the repository's reference
+    settings: the network alone is within 30 mm and 0.4 deg of the repository's reference
     motion (a 0.5 m, 0.7 deg motion; GICP: 9 mm)."""
     from pathlib import Path
 
@@ -65,5 +65,5 @@ def test_shipped_weights_register_the_real_hdl32_pair(shipped):
     est = make_estimator("eliot", weights=shipped)
     est.register_frame(scans[0])
     E = G.inverse(ref) @ est.register_frame(scans[1])
-    assert np.linalg.norm(E[:3, 3]) < 0.035, E[:3, 3]
+    assert np.linalg.norm(E[:3, 3]) < 0.030, E[:3, 3]
     assert np.degrees(G.rotation_angle(E[:3, :3])) < 0.4
