@@ -233,12 +233,14 @@ def test_consensus_counts_the_masked_points_a_pose_puts_on_the_other_scan(rng):
 
     p = _street(rng)
     q = p - torch.tensor([1.0, 0.0, 0.0])  # Q is 1 m further along: p_Q = p_P - 1 m
-    assert consensus(p, q, _shift(1.0), 0.3) > 0.99  # the true T_P_Q
+    true, wrong = consensus(p, q, (_shift(1.0), _shift(-2.0)), 0.3)
+    assert true > 0.99  # the true T_P_Q
     upright = torch.zeros(p.shape[:2], dtype=torch.bool)
     upright[:, :800] = True
-    # a shift along the road keeps road points on the road: only the walls tell
-    assert consensus(p, q, _shift(-2.0), 0.3) > consensus(p, q, _shift(-2.0), 0.3, upright) + 0.1
-    assert consensus(p, q, _shift(1.0), 0.3, torch.zeros_like(upright)) == 0  # nothing masked
+    # a shift along the road keeps road points on the road: only the poles tell
+    assert wrong > consensus(p, q, [_shift(-2.0)], 0.3, upright)[0] + 0.1
+    assert consensus(p, q, [_shift(-2.0)], 0.3)[0] == wrong  # one query for two poses, the same shares
+    assert consensus(p, q, [_shift(1.0)], 0.3, torch.zeros_like(upright))[0] == 0  # nothing masked
 
 
 def test_coarse_check_sends_the_main_pass_from_no_motion_only_when_that_is_clearly_better(rng, monkeypatch):

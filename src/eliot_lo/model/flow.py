@@ -285,22 +285,23 @@ class CoarseStage(nn.Module):
         if self.check_radius is not None:
             eye = torch.eye(4, dtype=T.dtype, device=T.device).expand_as(T)
             upright = keypoint_normals[..., 2].abs() < CHECK_MAX_NZ  # walls, poles, cars
-            moved = consensus(keypoints, q_points, T, self.check_radius, upright)
-            still = consensus(keypoints, q_points, eye, self.check_radius, upright)
+            moved, still = consensus(keypoints, q_points, (T, eye), self.check_radius, upright)
             T = torch.where((still > moved + CHECK_MARGIN)[:, None, None], eye, T)
         return dq, T, q_hat, valid, p
 
 
 @torch.no_grad()
-def consensus(p: Tensor, q_points: Tensor, T_p_q: Tensor, radius: float, mask: Tensor | None = None) -> Tensor:
-    """The share of points ``p [B, M, 3]`` (in P's frame; those of ``mask [B, M]`` when
-    given) that ``T_p_q [B, 4, 4]`` puts within ``radius`` of a point of ``q_points
-    [B, N, 3]`` -> ``[B]`` (0 where no point is masked)."""
-    x = into_q(p, T_p_q).to(q_points.dtype)
-    nearest = gather_points(q_points, knn_query(q_points, x, 1))[:, :, 0]  # B x M x 3
-    hit = (nearest - x).norm(dim=-1) < radius
-    m = torch.ones_like(hit) if mask is None else mask
-    return (hit & m).sum(dim=1).float() / m.sum(dim=1).clamp_min(1).float()
+def consensus(p: Tensor, q_points: Tensor, poses: Sequence[Tensor], radius: float,
+              mask: Tensor | None = None) -> list[Tensor]:  # fmt: skip
+    """For each pose ``T_p_q [B, 4, 4]`` of ``poses``, the share of points ``p [B, M, 3]``
+    (in P's frame; those of ``mask [B, M]`` when given) that it puts within ``radius`` of a
+    point of ``q_points [B, N, 3]`` -> one ``[B]`` per pose (0 where no point is masked).
+    One nearest-neighbour query serves every pose."""
+    x = torch.cat([into_q(p, T).to(q_points.dtype) for T in poses], dim=1)  # B x (P M) x 3
+    nearest = gather_points(q_points, knn_query(q_points, x, 1))[:, :, 0]
+    hit = ((nearest - x).norm(dim=-1) < radius).view(p.shape[0], len(poses), p.shape[1])
+    m = (torch.ones_like(hit[:, 0]) if mask is None else mask)[:, None]
+    return list(((hit & m).sum(dim=2).float() / m.sum(dim=2).clamp_min(1).float()).unbind(1))
 
 
 class RefineStage(nn.Module):
