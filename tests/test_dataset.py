@@ -138,6 +138,18 @@ def test_pair_dataset_reads_through_the_contract(on_disk, drive):
         PairDataset([InMemoryDataset(scans)], 64)
 
 
+def test_a_kitti_root_with_one_sequence_needs_no_sequence_id(on_disk, drive, tmp_path):
+    poses, scans = drive
+    ds = open_dataset(on_disk / "kitti")  # only 00
+    assert isinstance(ds, KittiSequence) and ds.sequence_id == "00" and len(ds) == N
+    np.testing.assert_array_equal(ds[1][0], open_dataset(on_disk / "kitti", sequence="00")[1][0])
+    _write_layout(tmp_path / "two", "00", poses, scans)
+    _write_layout(tmp_path / "two", "01", poses, scans)
+    with pytest.raises(EliotError, match=r"a KITTI root needs --sequence \(has: 00, 01\)"):
+        open_dataset(tmp_path / "two")
+    assert open_dataset(tmp_path / "two", sequence="1").sequence_id == "01"
+
+
 def test_open_sequences_reports_before_any_work(on_disk, tmp_path):
     with pytest.raises(EliotError, match="benchmark sequence 05 not found"):
         open_sequences(on_disk / "kitti", ["00", "05"], what="benchmark")

@@ -154,8 +154,10 @@ def test_eliot_cli_batched_and_mismatched_weights(sim_root, tmp_path, weights, c
 
 
 def test_odometry_cli_bad_inputs(sim_root, tmp_path, capsys):
-    assert main(["odometry", str(sim_root), "-m", "gicp", "-o", str(tmp_path / "o")]) == 2
-    assert "needs --sequence (has: 09)" in capsys.readouterr().err
+    (tmp_path / "two" / "sequences" / "00").mkdir(parents=True)
+    (tmp_path / "two" / "sequences" / "09").symlink_to(sim_root / "sequences" / "09")
+    assert main(["odometry", str(tmp_path / "two"), "-m", "gicp", "-o", str(tmp_path / "o")]) == 2
+    assert "needs --sequence (has: 00, 09)" in capsys.readouterr().err
     assert main(["odometry", str(sim_root), "-s", "09", "-m", "loam", "-o", str(tmp_path / "o")]) == 2
     assert "unknown odometry method" in capsys.readouterr().err
     from eliot_lo.io.rosbag import write_pointcloud2_bag

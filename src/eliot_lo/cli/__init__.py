@@ -67,7 +67,7 @@ EXIT_SIGINT = 128 + signal.SIGINT
 
 # command name -> module under eliot_lo.cli exposing a function of the same name
 # (with ``-`` replaced by ``_``).
-_COMMANDS = ["evaluate", "simulate", "train", "export", "odometry", "benchmark", "attention", "demo"]
+_COMMANDS = ["evaluate", "simulate", "train", "export", "odometry", "benchmark", "attention", "demo", "config"]
 
 for _name in _COMMANDS:
     try:

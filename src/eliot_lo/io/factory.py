@@ -24,7 +24,8 @@ __all__ = ["open_dataset", "open_sequences"]
 def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | None = None) -> ScanDataset:
     """Open ``data`` as an odometry dataset, by what it is:
 
-    * a KITTI odometry root (has ``sequences/``) with ``sequence`` -> :class:`KittiSequence`;
+    * a KITTI odometry root (has ``sequences/``) with ``sequence`` (not needed when the root
+      has one sequence) -> :class:`KittiSequence`;
       a sequence folder ``ROOT/sequences/XX`` (has ``velodyne/``) and its ``velodyne/``
       folder work without ``sequence`` and give the same dataset (calibration, ground truth);
     * a ``.bag`` file or a ROS 2 bag folder (``metadata.yaml``) -> :class:`RosbagDataset`
@@ -36,9 +37,10 @@ def open_dataset(data: str | Path, *, sequence: str | None = None, topic: str | 
         raise EliotError("data not found", path=path)
     if path.is_dir() and (path / "sequences").is_dir():
         if sequence is None:
-            raise EliotError(
-                f"a KITTI root needs --sequence (has: {', '.join(list_sequences(path)) or 'none'})", path=path
-            )
+            found = list_sequences(path)
+            if len(found) != 1:
+                raise EliotError(f"a KITTI root needs --sequence (has: {', '.join(found) or 'none'})", path=path)
+            sequence = found[0]
         return KittiSequence(path, sequence)
     if path.is_dir() and (path / "velodyne").is_dir() and path.parent.name == "sequences":
         return KittiSequence(path.parent.parent, sequence or path.name)

@@ -63,6 +63,7 @@ __all__ = [
     "Method",
     "Resolved",
     "RunFlags",
+    "default_settings",
     "load_method_options",
     "make_estimator",
     "method_name",
@@ -82,15 +83,20 @@ class Method(NamedTuple):
     threads: tuple[str, ...] = ("num_threads",)
 
 
-def _frame_to_frame(name: str, registration: str) -> Callable[[ClassicConfig], Estimator]:
+class _FrameToFrame(NamedTuple):
     """Factory of the frame-to-frame method ``name``: small_gicp's ``registration``."""
 
-    def build(cfg: ClassicConfig) -> Estimator:
-        if "registration" in cfg.model_fields_set and cfg.registration != registration:
-            raise EliotError(f"method {name} is registration {registration}, not {cfg.registration}")
-        return FrameToFrameICP(cfg.model_copy(update={"registration": registration}), name=name)
+    name: str
+    registration: str
 
-    return build
+    def __call__(self, cfg: ClassicConfig) -> Estimator:
+        if "registration" in cfg.model_fields_set and cfg.registration != self.registration:
+            raise EliotError(f"method {self.name} is registration {self.registration}, not {cfg.registration}")
+        return FrameToFrameICP(cfg.model_copy(update={"registration": self.registration}), name=self.name)
+
+
+def _frame_to_frame(name: str, registration: str) -> Callable[[ClassicConfig], Estimator]:
+    return _FrameToFrame(name, registration)
 
 
 #: name -> (config class, factory, learned)
@@ -259,3 +265,18 @@ def load_method_options(path) -> dict[str, Any]:
     if not path.is_file():
         raise EliotError("config file not found", path=path)
     return load_tree(path, "method config")
+
+
+def default_settings(method: str) -> dict[str, Any]:
+    """Every setting of ``method`` when none is given, as plain YAML / JSON values (what
+    ``eliot config METHOD`` prints): the settings :func:`resolve` gives without a file or
+    flags (one CPU thread; a learned method with the shipped weights, :class:`EliotError`
+    when there are none), each field of the method's config class, nested sections
+    included. Given back as the settings file of ``method`` (``resolve(method, FILE)``,
+    ``eliot odometry -m METHOD --config FILE``) they resolve to the same settings."""
+    name, config = resolve(method)
+    settings = config.model_dump(mode="json")
+    factory = METHOD_TABLE[name].factory
+    if isinstance(factory, _FrameToFrame):  # the method's name fixes its registration
+        settings["registration"] = factory.registration
+    return settings
