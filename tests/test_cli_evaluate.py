@@ -14,7 +14,7 @@ from eliot_lo.cli import main
 from eliot_lo.core import geometry as g
 from eliot_lo.core import metrics as m
 from eliot_lo.io.kitti import read_poses, write_poses
-from _helpers_cli import kitti_root, run  # noqa: F401 (fixture)
+from _helpers_cli import kitti_root, one_line_error, run  # noqa: F401 (fixture)
 
 
 @pytest.fixture(scope="module")
@@ -273,3 +273,112 @@ def test_evaluate_reads_a_benchmark_method_folder(capsys, tmp_path, kitti_root):
     assert rc == 0, err
     assert list(json.loads((tmp_path / "r.json").read_text())["sequences"]) == ["07"]
     assert "ATE without alignment" in out
+
+
+@pytest.fixture(scope="module")
+def formats(kitti_gt_root, tmp_path_factory):
+    """A KITTI root with real 04 (ground truth, calib.txt) and one drifting estimate of it in
+    every format: KITTI text (camera frame), TUM and .npy (LiDAR frame)."""
+    from eliot_lo.io.kitti import camera_to_lidar, read_calib
+    from eliot_lo.io.tum import write_tum
+
+    root = tmp_path_factory.mktemp("formats")
+    gt = read_poses(kitti_gt_root / "poses" / "04.txt")
+    write_poses(root / "kitti" / "poses" / "04.txt", gt)
+    calib = kitti_gt_root / "calib" / "00-02.txt"
+    (root / "kitti" / "sequences" / "04").mkdir(parents=True)
+    shutil.copy(calib, root / "kitti" / "sequences" / "04" / "calib.txt")
+    est_cam = g.make_se3(g.rot_y(np.arange(len(gt)) * 2e-4)) @ gt
+    est_cam[:, :3, 3] *= 1.02
+    est_lidar = camera_to_lidar(est_cam, read_calib(calib).Tr)
+    write_poses(root / "cam" / "04.txt", est_cam)
+    write_tum(root / "lidar" / "04.txt", np.arange(len(gt)) * 0.1, est_lidar)
+    np.save(root / "npy.npy", est_lidar)
+    return root, gt, est_cam, calib
+
+
+def test_tum_and_npy_in_the_lidar_frame_score_like_the_camera_frame_file(formats, capsys, tmp_path):
+    root, gt, est_cam, calib = formats
+    ref = m.kitti_sequence_errors(gt, est_cam)
+    assert ref.t_rel > 1.0  # the estimate is off: a frame mix-up would not go unseen
+    rc, out, err = run_cli(capsys, root / "kitti", root / "cam", root / "lidar" / "04.txt", root / "npy.npy",
+                           "--frame", "lidar", "-s", "04", "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert list(data["estimates"]) == ["cam", "04", "npy"]
+    # --frame is for files that do not say it: the KITTI text file here is read as lidar too
+    assert data["estimates"]["cam"]["inputs"]["04"]["frame"] == "lidar"
+    for name in ("04", "npy"):
+        got = data["estimates"][name]
+        assert got["inputs"]["04"]["calib"] == str(root / "kitti" / "sequences" / "04" / "calib.txt")
+        np.testing.assert_allclose(got["sequences"]["04"]["t_rel"], ref.t_rel, rtol=1e-6)
+        # the devkit's rotation angle, acos((trace - 1) / 2), amplifies the text's rounding
+        np.testing.assert_allclose(got["sequences"]["04"]["r_rel"], ref.r_rel, rtol=1e-3)
+    assert "scored in the camera frame with the Tr of" in out
+    # the same with --calib and a GT file outside any KITTI root
+    rc, out, err = run_cli(capsys, root / "kitti" / "poses" / "04.txt", root / "lidar" / "04.txt", "--frame", "lidar",
+                           "--calib", calib, "--json", tmp_path / "c.json")
+    assert rc == 0, err
+    np.testing.assert_allclose(json.loads((tmp_path / "c.json").read_text())["sequences"]["04"]["t_rel"], ref.t_rel,
+                               rtol=1e-6)
+
+
+def test_an_estimate_file_without_a_known_frame_is_one_line_and_writes_nothing(formats, capsys, tmp_path):
+    root, *_ = formats
+    for est, what in ((root / "lidar" / "04.txt", "a TUM trajectory"), (root / "npy.npy", "a .npy poses file")):
+        rc, out, err = run_cli(capsys, root / "kitti", root / "cam", est, "-s", "04", "--json", tmp_path / "r.json",
+                               "--plots", tmp_path / "p")
+        one_line_error(rc, err, str(est), f"{what} does not say the frame of its poses: give --frame lidar")
+        assert not (tmp_path / "r.json").exists() and not (tmp_path / "p").exists()
+    (tmp_path / "bad.npy").write_bytes(b"not an array")
+    rc, _, err = run_cli(capsys, root / "kitti", tmp_path / "bad.npy", "--frame", "lidar", "-s", "04")
+    one_line_error(rc, err, "bad.npy: not a .npy array of poses")
+    np.save(tmp_path / "flat.npy", np.zeros((5, 12)))
+    rc, _, err = run_cli(capsys, root / "kitti", tmp_path / "flat.npy", "--frame", "lidar", "-s", "04")
+    one_line_error(rc, err, "flat.npy: poses must have shape (N, 4, 4) or (N, 3, 4), got (5, 12)")
+
+
+def test_lidar_frame_without_calibration_is_scored_as_given_and_said(formats, capsys, tmp_path):
+    root, gt, *_ = formats
+    write_poses(tmp_path / "04.txt", gt)
+    rc, out, err = run_cli(capsys, tmp_path / "04.txt", tmp_path / "04.txt", "--frame", "lidar",
+                           "--json", tmp_path / "r.json")
+    assert rc == 0, err
+    assert "the estimate is in the LiDAR frame (no calibration is given): scored against the ground truth as it is" in out
+    assert json.loads((tmp_path / "r.json").read_text())["sequences"]["04"]["t_rel"] < 1e-9
+
+
+def _results(folder, poses, method, sequence="07", first=0):
+    folder.mkdir(parents=True)
+    write_poses(folder / "poses_kitti.txt", poses)
+    (folder / "config.yaml").write_text(
+        f"method: {{method: {method}}}\npipeline: {{}}\nposes_kitti_frame: camera\n"
+        f"dataset:\n  sequence: '{sequence}'\n  first_frame: {first}\n"
+    )
+    return folder
+
+
+def test_several_results_folders_one_table_one_json_overlay_plots(dataset, capsys, tmp_path):
+    root, gt, est = dataset
+    g4 = gt["04"]
+    a = _results(tmp_path / "a", est["04"], "gicp", sequence="04")
+    b = _results(tmp_path / "b", g.inverse(g4[50]) @ g4[50:250], "kiss_icp", sequence="04", first=50)  # partial, exact
+    rc, out, err = run_cli(capsys, root / "gt", a, b, "--json", tmp_path / "r.json", "--plots", tmp_path / "p")
+    assert rc == 0, err
+    rows = [line for line in out.splitlines() if " 04 " in line]
+    assert len(rows) == 2 and "gicp" in rows[0] and "kiss_icp" in rows[1]
+    assert "Note: kiss_icp: sequence 04: the estimate has 200 of the 271 ground-truth poses" in out
+    data = json.loads((tmp_path / "r.json").read_text())
+    assert list(data["estimates"]) == ["gicp", "kiss_icp"]
+    alone = m.kitti_sequence_errors(g4, est["04"])
+    np.testing.assert_allclose(data["estimates"]["gicp"]["sequences"]["04"]["t_rel"], alone.t_rel, rtol=1e-9)
+    assert data["estimates"]["kiss_icp"]["sequences"]["04"]["t_rel"] < 1e-6
+    assert data["estimates"]["kiss_icp"]["inputs"]["04"]["frames"] == [50, 250]
+    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["04_errors.png", "04_path.png", "avg_errors.png"]
+    # the same method twice: each is named by its path
+    c = _results(tmp_path / "c", est["04"], "gicp", sequence="04")
+    rc, out, err = run_cli(capsys, root / "gt", a, c, "--json", tmp_path / "s.json")
+    assert rc == 0, err
+    assert list(json.loads((tmp_path / "s.json").read_text())["estimates"]) == [str(a), str(c)]
+    rc, _, err = run_cli(capsys, root / "gt", a, a / "poses_kitti.txt")
+    one_line_error(rc, err, f"is the estimate {a} given twice")

@@ -13,21 +13,35 @@ state. Each function returns the ``Figure``; with ``path`` it is also saved as P
   speed; its rotation axis is deg/m, here the paper's deg/100 m). Every panel starts at 0 on
   both axes, ends one bin (100 m, 2 m/s) after the last point and 15 % above the highest,
   so no curve runs along the frame and a single bin is not drawn on a 10 m wide axis.
+* :func:`plot_comparison` writes the overlay of several estimates (``eliot evaluate GT EST
+  EST ...``, ``eliot benchmark --plots``, ``eliot demo``): per sequence the top view of the
+  ground truth and every estimate and their error curves, and every estimate's curves over
+  all its sequences (:func:`comparison_files` names them).
 """
 
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 
+from eliot_lo.core.geometry import inverse
 from eliot_lo.core.metrics import KITTI_LENGTHS, KITTI_SPEEDS, SequenceErrors
 from eliot_lo.io.atomic import atomic_write_bytes
 
-__all__ = ["plot_trajectory", "plot_error_curves", "save_figure"]
+__all__ = [
+    "SequenceTracks",
+    "Track",
+    "comparison_files",
+    "plot_comparison",
+    "plot_error_curves",
+    "plot_trajectory",
+    "save_figure",
+]
 
 _PLANES = {"xz": (0, 2), "xy": (0, 1), "yz": (1, 2)}
 _GT_STYLE = {"color": "#d62728", "lw": 1.5}
@@ -69,11 +83,13 @@ def plot_trajectory(
     title: str | None = None,
     gt_label: str = "Ground truth",
     est_label: str = "Estimate",
+    colors: Mapping[str, str] | None = None,
 ):
     """Top view of ground truth and estimate(s) ``(N, 4, 4)``; ``est`` may be ``{name: poses}``.
 
     ``plane="xz"`` for KITTI camera-frame poses (x right, z forward: the devkit's view),
-    ``"xy"`` for LiDAR-frame trajectories (x forward, y left, z up).
+    ``"xy"`` for LiDAR-frame trajectories (x forward, y left, z up). ``colors``: name ->
+    colour (default: a fixed cycle in the order given).
     """
     if plane not in _PLANES:
         raise ValueError(f"plane must be one of {sorted(_PLANES)}, got {plane!r}")
@@ -86,7 +102,7 @@ def plot_trajectory(
         ax.plot(G[:, i, 3], G[:, j, 3], label=gt_label, **_GT_STYLE)
         start = G[0, :3, 3]
     for k, (name, P) in enumerate(_as_named(est, est_label).items()):
-        ax.plot(P[:, i, 3], P[:, j, 3], color=_COLORS[k % len(_COLORS)], lw=1.2, label=name)
+        ax.plot(P[:, i, 3], P[:, j, 3], color=_colour(colors, name, k), lw=1.2, label=name)
         if start is None:
             start = P[0, :3, 3]
     if start is not None:
@@ -109,18 +125,20 @@ def plot_error_curves(
     *,
     title: str | None = None,
     label: str = "Estimate",
+    colors: Mapping[str, str] | None = None,
 ):
     """The devkit's four error plots in one 2x2 figure; ``errors`` may be ``{name: errors}``.
 
     Panels: t_rel [%] and r_rel [deg/100 m] versus path length [m] (bins 100..800 m) and
     versus speed [km/h] (bins 2..24 m/s). Bins with fewer than 3 segments are left out, as
-    in ``saveErrorPlots``; an error set without segments draws empty axes.
+    in ``saveErrorPlots``; an error set without segments draws empty axes. ``colors`` as in
+    :func:`plot_trajectory`.
     """
     named = {label: errors} if isinstance(errors, SequenceErrors) else dict(errors)
     fig = _new_figure((10.0, 6.0))
     axes = fig.subplots(2, 2)
     for k, (name, errs) in enumerate(named.items()):
-        color = _COLORS[k % len(_COLORS)]
+        color = _colour(colors, name, k)
         by_len, by_speed = errs.by_length(), errs.by_speed()
         style = {"color": color, "marker": "s", "mfc": "none", "lw": 1.2, "label": name}
         axes[0, 0].plot(by_len.x, by_len.t_rel, **style)
@@ -142,13 +160,20 @@ def plot_error_curves(
         ax.set_ylabel(yl)
         _error_axis_limits(ax, x_bin)
         ax.grid(True, alpha=0.3)
-    if len(named) > 1 or label != "Estimate":
+    if not isinstance(errors, SequenceErrors) or label != "Estimate":  # named estimates
         axes[0, 0].legend(loc="best", fontsize="small")
     if title:
         fig.suptitle(title)
     if path is not None:
         save_figure(fig, path)
     return fig
+
+
+def _colour(colors: Mapping[str, str] | None, name: str, k: int) -> str:
+    """The colour of estimate ``name``, the ``k``-th of a figure."""
+    if colors is not None and name in colors:
+        return colors[name]
+    return _COLORS[k % len(_COLORS)]
 
 
 def _error_axis_limits(ax, x_bin: float) -> None:
@@ -162,3 +187,65 @@ def _error_axis_limits(ax, x_bin: float) -> None:
     ax.set_xlim(0.0, (float(x.max()) if len(x) else x_bin) + x_bin)
     top = float(y.max()) if len(y) else 0.0
     ax.set_ylim(0.0, top * _Y_HEADROOM if top > 0 else 1.0)
+
+
+@dataclass(frozen=True)
+class Track:
+    """One estimate of one sequence in :func:`plot_comparison`."""
+
+    poses: np.ndarray  # (N, 4, 4), in the frame of the ground truth it is scored against
+    errors: SequenceErrors  # its devkit errors on the sequence
+    first_frame: int = 0  # the ground-truth frame of poses[0]
+
+
+@dataclass(frozen=True)
+class SequenceTracks:
+    """The ground truth of one sequence and its estimates, for :func:`plot_comparison`."""
+
+    gt: np.ndarray  # (M, 4, 4) ground truth of frames gt_first .. gt_first + M - 1
+    tracks: Mapping[str, Track] = field(default_factory=dict)  # name -> estimate
+    plane: Literal["xz", "xy", "yz"] = "xz"  # the top view (see plot_trajectory)
+    gt_first: int = 0
+
+
+def comparison_files(sequences: Iterable[str]) -> list[str]:
+    """The files :func:`plot_comparison` writes for the sequence ids ``sequences``."""
+    return [f"{sid}_{kind}.png" for sid in sequences for kind in ("path", "errors")] + ["avg_errors.png"]
+
+
+def plot_comparison(
+    folder: str | Path, sequences: Mapping[str, SequenceTracks], pooled: Mapping[str, SequenceErrors]
+) -> list[Path]:
+    """Write the overlay figures of several estimates into ``folder`` -> their paths.
+
+    Per sequence ``SID_path.png``: the top view of the ground truth, over the frames the
+    estimates cover, and of every estimate, each drawn from the ground-truth pose of its first
+    frame (``G[first] inv(P[0]) P``: an estimate that starts at the identity, as KITTI poses
+    do, starts where the ground truth is; a full-length one is drawn as it is); and
+    ``SID_errors.png``: the devkit's error curves (path length and speed) of every estimate.
+    ``avg_errors.png``: each estimate's curves over all its sequences (``pooled``, name ->
+    errors). One colour per estimate name in every figure.
+    """
+    folder = Path(folder)
+    names = list(dict.fromkeys([*pooled, *(n for seq in sequences.values() for n in seq.tracks)]))
+    colors = {n: _COLORS[k % len(_COLORS)] for k, n in enumerate(names)}
+    written = []
+    for sid, seq in sequences.items():
+        tracks = seq.tracks
+        lo = min((t.first_frame for t in tracks.values()), default=seq.gt_first)
+        hi = max((t.first_frame + len(t.poses) for t in tracks.values()), default=seq.gt_first + len(seq.gt))
+        G = np.asarray(seq.gt)
+        gt = G[max(lo - seq.gt_first, 0) : max(hi - seq.gt_first, 0)]
+        placed = {}
+        for n, t in tracks.items():
+            P = np.asarray(t.poses)
+            anchor = G[t.first_frame - seq.gt_first] if 0 <= t.first_frame - seq.gt_first < len(G) else P[0]
+            placed[n] = anchor @ inverse(P[0]) @ P
+        title = f"Sequence {sid}"
+        plot_trajectory(gt if len(gt) else None, placed, folder / f"{sid}_path.png", plane=seq.plane, title=title,
+                        colors=colors)
+        plot_error_curves({n: t.errors for n, t in tracks.items()}, folder / f"{sid}_errors.png", title=title,
+                          colors=colors)
+        written += [folder / f"{sid}_path.png", folder / f"{sid}_errors.png"]
+    plot_error_curves(dict(pooled), folder / "avg_errors.png", title="All sequences", colors=colors)
+    return [*written, folder / "avg_errors.png"]

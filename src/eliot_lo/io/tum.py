@@ -21,10 +21,12 @@ from eliot_lo.io.text import check_poses, read_table
 __all__ = ["read_tum", "write_tum"]
 
 
-def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+def read_tum(path: str | Path, *, return_lines: bool = False):
     """Read a TUM trajectory -> ``(timestamps (N,), poses (N, 4, 4))``.
 
     Quaternions are normalised; a zero quaternion raises :class:`EliotError` with its line.
+    ``return_lines=True``: ``(timestamps, poses, lines)``, with ``lines (N,)`` the 1-based
+    file line of each pose (as :func:`eliot_lo.io.kitti.read_poses`).
     """
     table = read_table(path, 8, "TUM trajectory", comment="#")
     if len(table) == 0:
@@ -36,7 +38,8 @@ def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         bad = int(np.argmax(norms < 1e-12))
         raise EliotError("zero quaternion", path=path, line=int(table.lines[bad]))
     q_wxyz = q_xyzw[:, [3, 0, 1, 2]]
-    return rows[:, 0].copy(), make_se3(quat_to_matrix(q_wxyz), rows[:, 1:4])
+    out = rows[:, 0].copy(), make_se3(quat_to_matrix(q_wxyz), rows[:, 1:4])
+    return (*out, table.lines) if return_lines else out
 
 
 def write_tum(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> Path:
