@@ -266,13 +266,23 @@ def test_evaluate_reads_results_folders_of_shorter_runs(capsys, tmp_path, kitti_
 
 
 def test_evaluate_reads_a_benchmark_method_folder(capsys, tmp_path, kitti_root):
-    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "gicp", "-o", tmp_path / "b",
-                     "--no-progress")
+    rc, _, err = run(capsys, "benchmark", kitti_root, "-s", "07", "-m", "gicp,icp_pt2pt", "-o", tmp_path / "b",
+                     "--no-progress", "--json", tmp_path / "b.json", "--plots", tmp_path / "bp")
     assert rc == 0, err
+    assert sorted(p.name for p in (tmp_path / "bp").iterdir()) == ["07_errors.png", "07_path.png", "avg_errors.png"]
     rc, out, err = run(capsys, "evaluate", kitti_root, tmp_path / "b" / "gicp", "--json", tmp_path / "r.json")
     assert rc == 0, err
     assert list(json.loads((tmp_path / "r.json").read_text())["sequences"]) == ["07"]
     assert "ATE without alignment" in out
+    # both method folders in one evaluation: the benchmark's own figures, method by method
+    rc, out, err = run(capsys, "evaluate", kitti_root, tmp_path / "b" / "gicp", tmp_path / "b" / "icp_pt2pt",
+                       "--align", "se3", "--json", tmp_path / "both.json")
+    assert rc == 0, err
+    both = json.loads((tmp_path / "both.json").read_text())["estimates"]
+    table = json.loads((tmp_path / "b.json").read_text())["per_sequence"]
+    assert list(both) == ["gicp", "icp_pt2pt"]
+    for method in both:
+        assert both[method]["sequences"]["07"]["ate_rmse"] == pytest.approx(table[method]["07"]["ate_rmse"], rel=1e-9)
 
 
 @pytest.fixture(scope="module")
@@ -315,6 +325,13 @@ def test_tum_and_npy_in_the_lidar_frame_score_like_the_camera_frame_file(formats
         # the devkit's rotation angle, acos((trace - 1) / 2), amplifies the text's rounding
         np.testing.assert_allclose(got["sequences"]["04"]["r_rel"], ref.r_rel, rtol=1e-3)
     assert "scored in the camera frame with the Tr of" in out
+    # a file not named by a sequence id, against a GT root of one sequence: that sequence's
+    shutil.copy(root / "lidar" / "04.txt", tmp_path / "gicp_tum.txt")
+    rc, out, err = run_cli(capsys, root / "kitti", tmp_path / "gicp_tum.txt", "--frame", "lidar",
+                           "--json", tmp_path / "one.json")
+    assert rc == 0, err
+    np.testing.assert_allclose(json.loads((tmp_path / "one.json").read_text())["sequences"]["04"]["t_rel"], ref.t_rel,
+                               rtol=1e-6)
     # the same with --calib and a GT file outside any KITTI root
     rc, out, err = run_cli(capsys, root / "kitti" / "poses" / "04.txt", root / "lidar" / "04.txt", "--frame", "lidar",
                            "--calib", calib, "--json", tmp_path / "c.json")

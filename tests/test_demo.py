@@ -25,6 +25,9 @@ def test_demo_writes_table_and_results(tmp_path, capsys):
     # frame-to-frame GICP on clean simulated scans: centimetre-level drift over 20 frames
     assert table["per_sequence"]["gicp"][sid]["ate_rmse"] < 0.5
     assert (out / "results" / "gicp" / sid / "poses_kitti.txt").is_file()
+    overlay = sorted(p.name for p in (out / "plots").iterdir())
+    assert overlay == ["07_errors.png", "07_path.png", "avg_errors.png"]
+    assert (out / "plots" / "07_path.png").stat().st_size > 5000
     md = (out / "table.md").read_text().splitlines()
     header = [c.strip() for c in md[0].strip("|").split("|")]
     gicp_row = next([c.strip() for c in line.strip("|").split("|")] for line in md if line.startswith("| gicp "))

@@ -2,7 +2,8 @@
 
 Every method on the same sequences in one run, on this machine, with the KITTI devkit
 metric: prints and saves the paper's Table II layout (per-sequence t_rel / r_rel, the pooled
-average) with ms/frame and Hz of each method (see :mod:`eliot_lo.odometry.benchmark`).
+average) with ms/frame and Hz of each method (see :mod:`eliot_lo.odometry.benchmark`);
+``--plots`` draws every method over each sequence (the overlay of ``eliot evaluate``).
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ def benchmark(
     weights: Annotated[Path | None, typer.Option("--weights", "-w", help="ELiOT weights for eliot / eliot_gicp / eliot_kiss.")] = None,
     json_path: Annotated[Path | None, typer.Option("--json", help="Write the table and all numbers as JSON here.")] = None,
     markdown: Annotated[Path | None, typer.Option("--markdown", help="Write the table as Markdown here.")] = None,
+    plots: Annotated[
+        Path | None, typer.Option("--plots", help="Write the overlay PNG plots of all methods into this folder.")
+    ] = None,
     max_frames: Annotated[int | None, typer.Option("--max-frames", help="Only the first N frames of each sequence.")] = None,
     config: Annotated[Path | None, typer.Option("--config", "-c", help="YAML/JSON: {method: {setting: value}}.")] = None,
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Also write each run's results folder here.")] = None,
@@ -45,6 +49,14 @@ def benchmark(
     check_output_file(json_path, "--json", inputs=[data, config, weights])
     check_output_file(markdown, "--markdown", inputs=[data, config, weights])
     check_output_dir(out, "--out", overwrite=overwrite, inputs=[data, config, weights])
+    check_output_dir(plots, "--plots", inputs=[data, config, weights])
+    if plots is not None:  # every figure's path, before any work
+        from eliot_lo.io.kitti import sequence_name
+        from eliot_lo.odometry.benchmark import parse_list
+        from eliot_lo.plots import comparison_files
+
+        for name in comparison_files(dict.fromkeys(sequence_name(s) for s in parse_list(sequences))):
+            check_output_file(plots / name, "--plots")
     console = Console(stderr=True)
     with restoring_torch_threads():
         report = run_benchmark(
@@ -61,4 +73,10 @@ def benchmark(
         from eliot_lo.io.atomic import atomic_write_text
 
         atomic_write_text(markdown, report.to_markdown())
+    if plots is not None:
+        from eliot_lo.io.atomic import Staging
+
+        with Staging() as staged:  # the figures appear together, or none of them
+            report.plot(staged.folder(plots))
+            staged.commit()
     return 0

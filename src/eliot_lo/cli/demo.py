@@ -10,7 +10,8 @@
 
 The simulated sequence keeps the id of the trajectory it follows (``07``; ``00`` for a
 random drive or a poses file). Everything lands in ``--out``: ``data/`` (the KITTI layout),
-``results/METHOD/SEQ/`` (poses, timings, metrics, plots) and ``table.json`` / ``table.md``.
+``results/METHOD/SEQ/`` (poses, timings, metrics, plots), ``plots/`` (every method over the
+sequence: the overlay of ``eliot evaluate``) and ``table.json`` / ``table.md``.
 """
 
 from __future__ import annotations
@@ -104,5 +105,21 @@ def demo(
     from eliot_lo.io.atomic import atomic_write_text
 
     atomic_write_text(out / "table.md", report.to_markdown())
-    console.print(f"results in {out}/ (table.json, table.md, results/METHOD/{seq}/)")
+    _replace_plots(report, out / "plots")
+    console.print(f"results in {out}/ (table.json, table.md, plots/, results/METHOD/{seq}/)")
+
+
+def _replace_plots(report, dest: Path) -> None:
+    """The overlay figures of ``report`` as the folder ``dest``, replacing an earlier one whole."""
+    import shutil
+
+    from eliot_lo.io.atomic import make_temp_dir, remove_stale, replace_dir
+
+    remove_stale(dest)
+    tmp = make_temp_dir(dest.parent, f".{dest.name}.tmp-", dest=dest)
+    try:
+        report.plot(tmp)
+        replace_dir(tmp, dest, overwrite=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 

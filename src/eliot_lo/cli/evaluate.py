@@ -11,7 +11,8 @@ config; any of its poses files stands for the folder); or a folder of results fo
 sequence that has both is evaluated (the devkit skips results without ground truth);
 ``--sequences`` picks ids and makes a missing one an error. Each EST is named in the table,
 the JSON and the figures by its method (results folders) or its file or folder name; two
-of the same name are named by their paths.
+of the same name are named by their paths. A file whose name is not a sequence of a GT
+with one sequence is that sequence's.
 
 Frames. The ground truth is taken as it is (KITTI's poses are in the left camera frame).
 An estimate's frame comes from its results folder, else from ``--frame``: a KITTI text
@@ -422,8 +423,10 @@ def _resolve_pairs(gt: Path, est: Path, ids: list[str] | None) -> tuple[dict[str
         return {sid: (gt, est_files[sid])}, []
 
     gt_files = _pose_files(gt)
-    if est.is_file():  # one estimate file: its name (or the one --sequences id) is the id
+    if est.is_file():  # one estimate file: its name (or the one --sequences id, or GT's only one) is the id
         sid = sequence_name(est.stem) if ids is None else (ids[0] if len(ids) == 1 else None)
+        if ids is None and sid not in gt_files and len(gt_files) == 1:
+            (sid,) = gt_files
         if sid is None:
             raise EliotError("--sequences: give one id when EST is a single file")
         if sid not in gt_files:

@@ -12,7 +12,8 @@ sequence (07, 08, 09, 10) and their average. The average here is the devkit's po
 (``stats.txt``: the mean over all 100-800 m segments of all sequences, so longer sequences
 weigh more); the plain mean of the per-sequence values is also stored in the JSON
 (``mean_of_sequences``). Speed: ms per registered frame (registration only, scan reading
-excluded) over all sequences, and its inverse in Hz.
+excluded) over all sequences, and its inverse in Hz. :meth:`BenchmarkReport.plot` draws
+every method over each sequence (``eliot benchmark --plots``, ``eliot demo``).
 """
 
 from __future__ import annotations
@@ -57,6 +58,10 @@ class BenchmarkReport:
     #: per method: pooled t_rel, r_rel, segments, mean_of_sequences, ms_per_frame, hz, frames
     summary: dict[str, dict[str, Any]]
     settings: dict[str, Any] = field(default_factory=dict)
+    #: per method, per sequence: the run (:class:`~eliot_lo.odometry.results.OdometryResult`),
+    #: and per method its devkit metric over all sequences; for :meth:`plot`, not in the JSON
+    runs: dict[str, dict[str, Any]] = field(default_factory=dict, repr=False)
+    reports: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -116,6 +121,27 @@ class BenchmarkReport:
             t.add_row(*row)
         return t
 
+    def plot(self, folder: str | Path) -> list[Path]:
+        """The overlay figures of every method (:func:`eliot_lo.plots.plot_comparison`, the
+        files of :func:`~eliot_lo.plots.comparison_files` of :attr:`sequences`) in ``folder``,
+        in the devkit's frame (the camera frame where the calibration is known) -> their paths."""
+        from eliot_lo.io.kitti import devkit_frame
+        from eliot_lo.plots import SequenceTracks, Track, plot_comparison
+
+        tracks = {}
+        for s in self.sequences:
+            runs = {m: self.runs[m][s] for m in self.methods}
+            first = next(iter(runs.values()))  # every method ran on the same frames
+            Tr = first.T_cam0_lidar
+            tracks[s] = SequenceTracks(
+                devkit_frame(first.gt_poses, Tr),
+                {m: Track(devkit_frame(r.poses, Tr), self.reports[m].sequences[s].errors, r.first_frame)
+                 for m, r in runs.items()},
+                plane="xz" if Tr is not None else "xy",
+                gt_first=first.first_frame,
+            )
+        return plot_comparison(folder, tracks, {m: self.reports[m].pooled for m in self.methods})
+
     def to_markdown(self) -> str:
         header, rows = self.rows()
         lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
@@ -166,10 +192,12 @@ def run_benchmark(
     per_sequence: dict[str, dict[str, dict[str, Any]]] = {}
     summary: dict[str, dict[str, Any]] = {}
     configs: dict[str, Any] = {}
+    results: dict[str, dict[str, Any]] = {}
+    reports: dict[str, Any] = {}
     for m in meths:
         estimator = make_estimator(m, settings[m])
         configs[m] = estimator.config()
-        runs, per_sequence[m] = [], {}
+        runs, per_sequence[m], results[m] = [], {}, {}
         total_ms, total_frames = 0.0, 0
         for s, ds in datasets.items():
             pipe = OdometryPipeline(
@@ -178,12 +206,13 @@ def run_benchmark(
                 console=console,
             )
             res = pipe.run()
+            results[m][s] = res
             runs.append(res.report)  # the run's own metric, in the devkit's frame
             ok = ~res.skipped
             total_ms += float(res.time_ms[ok].sum())
             total_frames += int(ok.sum())
             per_sequence[m][s] = {"frames": len(res.poses), "skipped": int(res.skipped.sum()), "ms_per_frame": res.ms_per_frame}
-        report = merge_reports(runs)
+        report = reports[m] = merge_reports(runs)
         t_list, r_list = [], []
         for s in seqs:
             sr = report.sequences[s]
@@ -221,4 +250,4 @@ def run_benchmark(
 
         settings["torch_threads"] = torch.get_num_threads()
         settings["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
-    return BenchmarkReport(seqs, meths, per_sequence, summary, settings)
+    return BenchmarkReport(seqs, meths, per_sequence, summary, settings, runs=results, reports=reports)
