@@ -19,6 +19,10 @@ from eliot_lo.errors import EliotError
 __all__ = ["check_frames", "frame_range"]
 
 THREADS_HELP = "CPU threads per method (torch, small_gicp, KISS-ICP); 0: all cores. Default 1: never oversubscribes."
+DESKEW_HELP = (
+    "Deskew every scan (the method's deskew setting): per-point times of PointCloud2 / PCD time "
+    "fields, else from the azimuth (KITTI-like sweep). Default: the method's setting (off)."
+)
 FRAMES_HELP = "Frame range A:B (B exclusive; either side may be left out), as in eliot simulate."
 
 

@@ -12,7 +12,7 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import THREADS_HELP
+from eliot_lo.cli._options import DESKEW_HELP, THREADS_HELP
 
 
 def benchmark(
@@ -33,6 +33,7 @@ def benchmark(
     device: Annotated[str | None, typer.Option("--device", help="Device of the learned methods.")] = None,
     threads: Annotated[int | None, typer.Option("--threads", min=0, help=THREADS_HELP)] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress bars.")] = True,
+    deskew: Annotated[bool | None, typer.Option("--deskew/--no-deskew", help=DESKEW_HELP)] = None,
 ) -> int:
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
@@ -48,7 +49,7 @@ def benchmark(
     console = Console(stderr=True)
     with restoring_torch_threads():
         report = run_benchmark(
-            data, sequences, methods, method_options=config, flags=RunFlags(weights=weights, device=device, threads=threads),
+            data, sequences, methods, method_options=config, flags=RunFlags(weights=weights, device=device, threads=threads, deskew=deskew),
             max_frames=max_frames, out_dir=out, overwrite=overwrite, progress=progress, console=console,
         )
     out = Console()

@@ -6,7 +6,7 @@ ROS 2 bag folder with PointCloud2 scans (``--topic``). The results folder is des
 :mod:`eliot_lo.odometry.results`. ``-c`` gives the method's settings, or replays a results
 folder's ``config.yaml``; the method's settings come from
 :func:`eliot_lo.odometry.registry.resolve` (a flag overrides a setting only when it is
-given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads`` and
+given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``, ``--deskew``). ``--threads`` and
 ``--frames`` are described in :mod:`eliot_lo.cli._options`.
 """
 
@@ -17,7 +17,7 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import FRAMES_HELP, THREADS_HELP
+from eliot_lo.cli._options import DESKEW_HELP, FRAMES_HELP, THREADS_HELP
 
 
 def odometry(
@@ -44,6 +44,7 @@ def odometry(
     batch_size: Annotated[
         int | None, typer.Option("--batch-size", help="eliot: scans per batch (offline batched mode; default 1).")
     ] = None,
+    deskew: Annotated[bool | None, typer.Option("--deskew/--no-deskew", help=DESKEW_HELP)] = None,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG figures when ground truth exists.")] = True,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
 ) -> int:
@@ -59,7 +60,7 @@ def odometry(
     from eliot_lo.threads import resolve as resolve_threads
 
     check_output_dir(out, "--out", overwrite=overwrite)
-    flags = RunFlags(weights=weights, device=device, batch_size=batch_size, threads=threads)
+    flags = RunFlags(weights=weights, device=device, batch_size=batch_size, threads=threads, deskew=deskew)
     key, settings = resolve(method, config, flags)
     dataset = open_dataset(data, sequence=sequence, topic=topic)
     try:

@@ -27,7 +27,13 @@ registration itself (:meth:`Estimator._register`):
   and error policy (what the pipeline runs, one frame or a batch at a time): a frame that
   was not read (``None``), that is not a plausible scan or that the method rejects
   (:class:`~eliot_lo.errors.EliotError` while preparing or registering it) is skipped as
-  above, and each frame's :class:`FrameOutcome` says what happened.
+  above, and each frame's :class:`FrameOutcome` says what happened;
+* deskew (:attr:`Estimator.deskew`, every method's ``deskew`` setting): each scan is moved
+  into the sensor frame of its timestamp before the method sees it
+  (:meth:`Estimator.deskew_scan`, :mod:`eliot_lo.odometry.deskew`), from its per-point times
+  where the data has them (``point_times``: seconds from the scan's timestamp), else from the
+  azimuth, with the motion of the constant-velocity prediction. Frames are then registered
+  one at a time (each needs the motion registered before it).
 
 A method registers a frame in three steps, each a hook: :meth:`Estimator._prepare` (per
 scan, e.g. ELiOT's crop and point budget; an error skips that frame),
@@ -47,6 +53,7 @@ from typing import Any, Literal
 import numpy as np
 
 from eliot_lo.core.geometry import inverse, voxel_keys
+from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
 from eliot_lo.errors import EliotError
 
 __all__ = [
@@ -155,27 +162,39 @@ class Estimator(abc.ABC):
     #: whether :meth:`_batch` shares work across frames, so that :meth:`register_many` of
     #: several frames is faster than one call per frame (ELiOT's offline batched mode)
     batched: bool = False
+    #: whether scans are deskewed before registration (:meth:`deskew_scan`; the method's
+    #: ``deskew`` setting)
+    deskew: bool = False
 
     def __init__(self) -> None:
         self._poses: list[np.ndarray] = []
         self._timestamps: list[float | None] = []
         self._skipped: list[bool] = []
+        self._sweep: float | None = None  # s; the shortest interval between timestamps so far
 
     # ------------------------------------------------------------------ public API
 
-    def register_frame(self, points: np.ndarray, timestamp: float | None = None) -> np.ndarray:
+    def register_frame(
+        self, points: np.ndarray, timestamp: float | None = None, point_times: np.ndarray | None = None
+    ) -> np.ndarray:
         """Register the next scan; returns its pose ``T_world_lidar`` ``(4, 4)`` float64.
 
+        ``point_times``: ``(N,)`` seconds of each point from ``timestamp`` (the data's own,
+        for :attr:`deskew`; ``None``: from the azimuth when deskewing, else unused).
         Raises :class:`EliotError` for a scan that is not plausible or that the method
         rejects (nothing is recorded then); :meth:`register_many` skips such frames instead.
         """
-        item = self._batch([self._prepare(self._scan(points))])[0]
+        item = self._batch([self._prepare(self._deskewed(points, timestamp, point_times))])[0]
         return self._commit(item, timestamp)
 
     def register_many(
-        self, frames: Sequence[np.ndarray | None], timestamps: Sequence[float | None] | None = None
+        self,
+        frames: Sequence[np.ndarray | None],
+        timestamps: Sequence[float | None] | None = None,
+        point_times: Sequence[np.ndarray | None] | None = None,
     ) -> list[FrameOutcome]:
-        """Register consecutive frames (``None``: a frame that could not be read).
+        """Register consecutive frames (``None``: a frame that could not be read);
+        ``point_times``: each frame's per-point times or ``None`` (see :meth:`register_frame`).
 
         The skip and error policy of every run: a frame that is ``None``, that is not a
         plausible scan (:func:`as_scan`) or that the method rejects (an :class:`EliotError`
@@ -188,13 +207,18 @@ class Estimator(abc.ABC):
         timestamps = [None] * len(frames) if timestamps is None else list(timestamps)
         if len(timestamps) != len(frames):
             raise EliotError(f"{len(timestamps)} timestamps for {len(frames)} frames")
+        point_times = [None] * len(frames) if point_times is None else list(point_times)
+        if len(point_times) != len(frames):
+            raise EliotError(f"{len(point_times)} per-point times for {len(frames)} frames")
+        if self.deskew and len(frames) > 1:  # each frame's motion needs the frames before it
+            return [o for f, t, p in zip(frames, timestamps, point_times) for o in self.register_many([f], [t], [p])]
         errors: dict[int, EliotError] = {}
         ready: dict[int, Any] = {}
         for i, frame in enumerate(frames):
             if frame is None:
                 continue
             try:
-                ready[i] = self._prepare(self._scan(frame))
+                ready[i] = self._prepare(self._deskewed(frame, timestamps[i], point_times[i]))
             except EliotError as exc:
                 errors[i] = exc
         items = dict(zip(ready, self._batch(list(ready.values())))) if ready else {}
@@ -215,6 +239,46 @@ class Estimator(abc.ABC):
         scan = as_scan(points, min_points=self.min_points)
         check_voxels(scan, voxel_size=self.voxel_size, min_voxels=self.min_voxels)
         return scan
+
+    def _deskewed(self, points: np.ndarray, timestamp: float | None, point_times: np.ndarray | None) -> np.ndarray:
+        """The validated scan (:meth:`_scan`), deskewed when :attr:`deskew` is on."""
+        if not self.deskew:
+            return self._scan(points)
+        pts = np.asarray(points)
+        if point_times is not None:
+            times = np.asarray(point_times, dtype=np.float64).reshape(-1)
+            if pts.ndim != 2 or len(times) != len(pts):
+                raise EliotError(f"{len(times)} per-point times for a scan of shape {pts.shape}")
+            if np.issubdtype(pts.dtype, np.number):  # rows as_scan drops go with their times
+                keep = np.isfinite(times) & np.isfinite(pts).all(axis=1)
+                if not keep.all():
+                    pts, times = pts[keep], times[keep]
+            point_times = times
+        return self.deskew_scan(self._scan(pts), timestamp, point_times)
+
+    def deskew_scan(self, scan: np.ndarray, timestamp: float | None, point_times: np.ndarray | None) -> np.ndarray:
+        """A validated scan moved into the sensor frame of ``timestamp``
+        (:func:`~eliot_lo.odometry.deskew.deskew_points`), for the frame registered next.
+
+        The motion is the constant-velocity prediction's, ``T_{k-2}_{k-1}`` over the interval
+        of their timestamps (none before two frames: the scan as it is). The points' times:
+        ``point_times`` (seconds from ``timestamp``), else the azimuth rule
+        (:func:`~eliot_lo.odometry.deskew.azimuth_times`) with one sweep per scan: the
+        shortest interval between the timestamps so far (a dropped scan widens an interval,
+        never narrows it). Without timestamps an interval is KITTI's 0.1 s.
+        """
+        from eliot_lo.odometry.deskew import azimuth_times, deskew_points
+
+        if len(self._poses) < 2:
+            return scan
+        T_motion = inverse(self._poses[-2]) @ self._poses[-1]
+        t0, t1 = self._timestamps[-2], self._timestamps[-1]
+        interval = t1 - t0 if t0 is not None and t1 is not None and t1 > t0 else KITTI_FRAME_PERIOD
+        if point_times is None:
+            f = azimuth_times(scan) * ((self._sweep or KITTI_FRAME_PERIOD) / interval)
+        else:
+            f = np.asarray(point_times, dtype=np.float64) / interval
+        return deskew_points(scan, f, T_motion)
 
     def skip_frame(self, timestamp: float | None = None) -> np.ndarray:
         """Account for a frame that could not be read: its pose is the constant-velocity
@@ -271,6 +335,7 @@ class Estimator(abc.ABC):
         self._poses.clear()
         self._timestamps.clear()
         self._skipped.clear()
+        self._sweep = None
         self._reset()
 
     def config(self) -> dict[str, Any]:
@@ -321,6 +386,10 @@ class Estimator(abc.ABC):
         """Hook called when a frame is skipped (default: nothing, keep the reference)."""
 
     def _append(self, T: np.ndarray, timestamp: float | None, *, skipped: bool) -> None:
+        last = self._timestamps[-1] if self._timestamps else None
+        if timestamp is not None and last is not None and timestamp > last:
+            step = float(timestamp) - last
+            self._sweep = step if self._sweep is None else min(self._sweep, step)
         self._poses.append(np.asarray(T, dtype=np.float64).copy())
         self._timestamps.append(None if timestamp is None else float(timestamp))
         self._skipped.append(skipped)

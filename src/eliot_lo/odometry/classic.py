@@ -62,6 +62,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, range_mask, transform_points
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator, FrameToFrameEstimator
+from eliot_lo.odometry.deskew import DESKEW_HELP, azimuth_times, se3_exp, se3_log
 
 __all__ = [
     "BACKENDS",
@@ -99,6 +100,7 @@ class ClassicConfig(BaseModel):
     min_range: float = Field(0.0, ge=0, description="m; closer points are dropped")
     max_range: float | None = Field(None, gt=0, description="m; farther points are dropped (None: keep)")
     initial_guess: Literal["constant_velocity", "identity"] = "constant_velocity"
+    deskew: bool = Field(False, description=DESKEW_HELP)
     min_voxels: int = Field(
         100, ge=1, description="fewer points after voxel downsampling: the scan is refused (too small to register)"
     )
@@ -415,6 +417,7 @@ class FrameToFrameICP(FrameToFrameEstimator):
         super().__init__()
         self.cfg = cfg
         self.name = name
+        self.deskew = cfg.deskew
         self._reg = PairRegistration(self.cfg)
 
     @property
@@ -444,14 +447,14 @@ class FrameToFrameICP(FrameToFrameEstimator):
 
 class KissICPConfig(BaseModel):
     """Settings passed to ``kiss_icp.config.KISSConfig`` (defaults are KISS-ICP's own, except
-    ``deskew`` which needs per-point times the project's scans do not carry, and the thread
-    count, 1 here so every method gets the same CPU)."""
+    ``deskew``, off as for every method here, and the thread count, 1 here so every method
+    gets the same CPU)."""
 
     model_config = ConfigDict(extra="forbid")
 
     max_range: float = Field(100.0, gt=0)
     min_range: float = Field(0.0, ge=0)
-    deskew: bool = Field(False, description="motion compensation with per-point times from the azimuth")
+    deskew: bool = Field(False, description=DESKEW_HELP + "; KISS-ICP's own compensator")
     voxel_size: float | None = Field(None, gt=0, description="None: max_range / 100 (KISS-ICP's rule)")
     max_points_per_voxel: int = Field(20, ge=1)
     max_num_iterations: int = Field(500, ge=1)
@@ -498,20 +501,15 @@ def kiss_icp_config(c: KissICPConfig):
     )
 
 
-def kiss_icp_frame(c: KissICPConfig, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(xyz (N, 3) float64, per-point times)`` of a validated scan, as ``KissICP.register_frame``
-    takes them under the settings ``c`` (KITTI correction; times only with ``deskew``)."""
+def kiss_icp_frame(c: KissICPConfig, points: np.ndarray) -> np.ndarray:
+    """``xyz (N, 3)`` float64 of a validated scan, as ``KissICP.register_frame`` takes it
+    under the settings ``c`` (KITTI correction)."""
     xyz = np.ascontiguousarray(points[:, :3], dtype=np.float64)
     if c.kitti_correction:
         from kiss_icp.pybind import kiss_icp_pybind
 
         xyz = np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(xyz)))
-    if not c.deskew:
-        return xyz, np.zeros(0)
-    # per-point acquisition time in [0, 1] from the azimuth (a spinning sensor that starts
-    # and ends its sweep behind the vehicle, like KITTI's HDL-64E)
-    az = np.arctan2(xyz[:, 1], xyz[:, 0])
-    return xyz, 0.5 - az / (2.0 * np.pi)
+    return xyz
 
 
 class KissICPEstimator(Estimator):
@@ -527,8 +525,10 @@ class KissICPEstimator(Estimator):
     def __init__(self, cfg: KissICPConfig | None = None):
         super().__init__()
         self.cfg = cfg or KissICPConfig()
+        self.deskew = self.cfg.deskew
         require_kiss_icp(self.name)
         self._kiss = self._build()
+        self._end_ref = np.eye(4)  # T_end_ref of the last registered scan (KISS-ICP's compensator)
 
     def kiss_config(self):
         """The ``kiss_icp.config.KISSConfig`` built from :attr:`cfg` (:func:`kiss_icp_config`)."""
@@ -539,16 +539,31 @@ class KissICPEstimator(Estimator):
 
         return KissICP(self.kiss_config())
 
+    def deskew_scan(self, scan, timestamp, point_times):
+        """The scan and its points' times (seconds, or sweeps by the azimuth rule; KISS-ICP
+        rescales them) for KISS-ICP's own compensator, in :meth:`_register`."""
+        return scan, (azimuth_times(scan) if point_times is None else np.asarray(point_times, dtype=np.float64))
+
     def _register(self, points, timestamp, T_world_pred):
-        self._kiss.register_frame(*kiss_icp_frame(self.cfg, points))
-        return np.asarray(self._kiss.last_pose, dtype=np.float64).copy()
+        scan, times = points if isinstance(points, tuple) else (points, None)
+        kiss = self._kiss
+        delta = np.asarray(kiss.last_delta, dtype=np.float64).copy()
+        if times is None or len(times) == 0 or not np.ptp(times) > 0:
+            kiss.register_frame(kiss_icp_frame(self.cfg, scan), np.zeros(0))
+            self._end_ref = np.eye(4)
+        else:
+            kiss.register_frame(kiss_icp_frame(self.cfg, scan), times)
+            s_ref = (0.0 - float(times.min())) / float(np.ptp(times))  # the timestamp, in sweeps
+            self._end_ref = se3_exp((s_ref - 1.0) * se3_log(delta))
+        return np.asarray(kiss.last_pose, dtype=np.float64) @ self._end_ref
 
     def _on_skip(self, T_world_pred, timestamp):
-        if self._poses:
-            self._kiss.last_pose = T_world_pred.copy()
+        if self._poses:  # KISS-ICP's pose is its sweep end's
+            self._kiss.last_pose = T_world_pred @ inverse(self._end_ref)
 
     def _reset(self):
         self._kiss = self._build()
+        self._end_ref = np.eye(4)
 
     def config(self) -> dict[str, Any]:
         return {"method": self.name, **self.cfg.model_dump()}

@@ -9,7 +9,8 @@ low scan rate. ELiOT predicts ``T_{k-1}_k`` from the two scans alone (no motion 
 
 :class:`EliotKissEstimator` runs KISS-ICP's own pipeline, through the ``kiss_icp``
 package's classes (``KissICP``: preprocessor, voxelization, ``VoxelHashMap``, adaptive
-threshold, ``Registration``; its deskew off by default, as the ``kiss_icp`` method), and
+threshold, ``Registration``; with ``deskew`` the estimator base deskews each scan before
+the network and KISS-ICP see it, :meth:`~eliot_lo.odometry.base.Estimator.deskew_scan`), and
 chooses the start of each scan's registration by the rule below. Where it keeps the
 constant-velocity start, every step is the ``kiss_icp`` method's.
 
@@ -54,6 +55,7 @@ import numpy as np
 from pydantic import Field
 
 from eliot_lo.core.geometry import inverse, rotation_angle, transform_points
+from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.classic import KissICPConfig, kiss_icp_config, kiss_icp_frame, require_kiss_icp
 from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
@@ -115,6 +117,10 @@ class EliotKissEstimator(Estimator):
         super().__init__()
         require_kiss_icp(self.name)
         self.cfg = cfg
+        if cfg.kiss.deskew:
+            raise EliotError("eliot_kiss: set the method's own deskew, not kiss.deskew (the estimator deskews the "
+                             "scans before both the network and KISS-ICP see them)")
+        self.deskew = cfg.deskew
         self.net = EliotPredictor(cfg)  # weights refused here, before the first frame
         self._kiss = self._build()
         self._T_world_ref: np.ndarray | None = None
@@ -154,8 +160,7 @@ class EliotKissEstimator(Estimator):
     def _register(self, item, timestamp, T_world_pred):
         scan, motions, i = item
         kiss = self._kiss
-        xyz, stamps = kiss_icp_frame(self.cfg.kiss, scan)
-        frame = kiss.preprocessor.preprocess(xyz, stamps, kiss.last_delta)
+        frame = kiss.preprocessor.preprocess(kiss_icp_frame(self.cfg.kiss, scan), np.zeros(0), kiss.last_delta)
         source, frame_downsample = kiss.voxelize(frame)
         sigma = float(kiss.adaptive_threshold.get_threshold())
         T_cv = kiss.last_pose @ kiss.last_delta  # KISS-ICP's prediction (= T_world_pred)

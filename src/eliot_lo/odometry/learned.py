@@ -61,6 +61,7 @@ from eliot_lo.core.geometry import dual_quat_to_matrix, inverse, rotation_angle
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import FrameToFrameEstimator
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
+from eliot_lo.odometry.deskew import DESKEW_HELP
 from eliot_lo.threads import set_torch_threads
 
 __all__ = [
@@ -130,6 +131,7 @@ class EliotConfig(BaseModel):
         "matmuls are fast (AMX CPUs, bf16 GPUs; the shipped weights were trained with bf16 autocast, "
         "and their held-out t_rel / r_rel moved by < 0.05 between fp32 and bf16), else fp32",
     )
+    deskew: bool = Field(False, description=DESKEW_HELP + " (with it, frames are registered one at a time)")
 
 
 class EliotPredictor:
@@ -267,6 +269,7 @@ class EliotEstimator(FrameToFrameEstimator):
     def __init__(self, cfg: EliotConfig):
         super().__init__()
         self.cfg = cfg
+        self.deskew = cfg.deskew
         self.net = EliotPredictor(cfg)
 
     @property
@@ -326,6 +329,10 @@ class EliotGicpEstimator(FrameToFrameEstimator):
     def __init__(self, cfg: EliotGicpConfig):
         super().__init__()
         self.cfg = cfg
+        if cfg.gicp.deskew:
+            raise EliotError("eliot_gicp: set the method's own deskew, not gicp.deskew (the estimator deskews the "
+                             "scans before both the network and GICP see them)")
+        self.deskew = cfg.deskew
         self.net = EliotPredictor(cfg)
         self.reg = PairRegistration(cfg.gicp)
         self.last_prediction: np.ndarray | None = None

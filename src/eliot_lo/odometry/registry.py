@@ -29,7 +29,8 @@ settings of one method, by one rule for every entry point (``eliot odometry``,
    ``batch_size`` (methods with a batched mode; others have no such setting and ignore
    it), ``threads`` (every thread setting of the method, :attr:`Method.threads`; the rule of
    :func:`eliot_lo.threads.resolve`: without the flag the file's count, else
-   :data:`~eliot_lo.threads.ODOMETRY_THREADS`);
+   :data:`~eliot_lo.threads.ODOMETRY_THREADS`), ``deskew`` (every method's ``deskew``
+   setting, :mod:`eliot_lo.odometry.deskew`);
 3. a learned method with no weights gets the package's own
    (:func:`~eliot_lo.odometry.learned.shipped_weights`);
 4. the result is validated by the method's config class.
@@ -165,6 +166,7 @@ class RunFlags(BaseModel):
     device: str | None = Field(None, description="device of the learned methods")
     batch_size: int | None = Field(None, description="scans per batch of a method with a batched mode")
     threads: int | None = Field(None, description="CPU threads of the method (eliot_lo.threads.resolve)")
+    deskew: bool | None = Field(None, description="the method's deskew setting (eliot_lo.odometry.deskew)")
 
     def for_learned(self, learned: bool) -> RunFlags:
         """These flags for a method of a comparison: weights and device only for learned ones."""
@@ -216,6 +218,8 @@ def resolve(
             options[key] = getattr(flags, key)
     if flags.batch_size is not None and "batch_size" in row.config.model_fields:
         options["batch_size"] = flags.batch_size
+    if flags.deskew is not None:
+        options["deskew"] = flags.deskew
     n = cpu_threads.resolve(flags.threads, cpu_threads.ODOMETRY_THREADS)
     for dotted in row.threads:
         _set(options, dotted, n, override=flags.threads is not None)
