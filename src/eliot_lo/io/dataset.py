@@ -23,6 +23,11 @@ attention`` and training's pair datasets read, and nothing else:
                       their intensities as stored, :func:`unit_intensity` maps them to [0, 1]
 ===================== =====================================================================
 
+Optional: ``ds.scan_with_times(i) -> (scan, times)``, scan ``i`` and its points' times in
+seconds from ``ds.timestamps[i]`` (:func:`point_time_offsets`), ``times`` ``None`` where the
+data has no time field (:class:`ScanDataset`'s default); what deskew reads
+(:mod:`eliot_lo.odometry.deskew`).
+
 :class:`ScanDataset` is the base of every reader here (:class:`~eliot_lo.io.kitti.KittiSequence`,
 :class:`~eliot_lo.io.scans.ScanFolder`, :class:`~eliot_lo.io.rosbag.RosbagDataset`,
 :class:`InMemoryDataset`): a reader defines ``__len__`` and ``__getitem__`` and overrides
@@ -54,6 +59,7 @@ __all__ = [
     "ScanDataset",
     "as_dataset",
     "location",
+    "point_time_offsets",
     "scale_of_values",
     "unit_intensity",
 ]
@@ -126,6 +132,11 @@ class ScanDataset:
     def scan_path(self, index: int) -> Path | None:
         """The file holding scan ``index`` alone; ``None`` here (no per-scan file)."""
         return None
+
+    def scan_with_times(self, index: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Scan ``index`` and its points' times (seconds from its timestamp); here ``None``
+        (no time field): readers of formats with one override it."""
+        return self[index], None
 
     def close(self) -> None:
         """Release what the dataset holds open; nothing here."""
@@ -215,6 +226,39 @@ def unit_intensity(points: np.ndarray, scale: float) -> np.ndarray:
     i = out[rows, 3] / np.float32(scale)
     out[rows, 3] = np.clip(np.nan_to_num(i, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
     return out
+
+
+#: a sweep lasts less than this (s): a span of per-point times beyond it is in ms, us or ns
+_MAX_SWEEP = 1.0
+#: times beyond this (s) are absolute (a clock since an epoch), not offsets within a scan
+_ABSOLUTE = 1.0e3
+
+
+def point_time_offsets(values: np.ndarray, timestamp: float | None, path: Any = None) -> np.ndarray:
+    """Per-point times of a scan's time field -> ``(N,)`` float64 seconds from the scan's
+    ``timestamp`` (the frame deskew moves the points into).
+
+    The unit is the first of s, ms, us, ns in which the span of the values is under a
+    second (a sweep: Velodyne drivers' ``time`` in s, Ouster's ``t`` in ns). Values beyond
+    1000 s are absolute (Hesai's ``timestamp``): ``timestamp`` is subtracted when it lies
+    within a second of them, else their middle ``(min + max) / 2`` (the clocks differ).
+    Smaller values are offsets from the scan's timestamp already (the message header stamp
+    of ROS drivers). :class:`EliotError` naming ``path`` for non-finite times.
+    """
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    if not np.isfinite(v).all():
+        raise EliotError(f"{int(np.count_nonzero(~np.isfinite(v)))} per-point times are not finite", path=path)
+    if v.size == 0:
+        return v
+    lo, hi = float(v.min()), float(v.max())
+    scale = next((s for s in (1.0, 1e-3, 1e-6, 1e-9) if (hi - lo) * s < _MAX_SWEEP), 1e-9)
+    v = (v - lo) * scale + lo * scale  # exact for large clocks: the span first
+    lo, hi = lo * scale, hi * scale
+    if max(abs(lo), abs(hi)) <= _ABSOLUTE:
+        return v
+    if timestamp is not None and lo - _MAX_SWEEP <= float(timestamp) <= hi + _MAX_SWEEP:
+        return v - float(timestamp)
+    return v - 0.5 * (lo + hi)
 
 
 def _has(obj: Any, name: str) -> bool:

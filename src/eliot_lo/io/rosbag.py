@@ -41,7 +41,7 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.dataset import ScanDataset
-from eliot_lo.io.scans import check_point_fields, stored_intensity_scale, structured_to_xyzi
+from eliot_lo.io.scans import check_point_fields, stored_intensity_scale, structured_times, structured_to_xyzi
 
 __all__ = ["POINTCLOUD2", "RosbagDataset", "pointcloud2_to_xyzi", "write_pointcloud2_bag"]
 
@@ -55,9 +55,19 @@ def pointcloud2_to_xyzi(msg: Any, *, path: str | Path | None = None, source: str
     """Decode a (deserialised) ``sensor_msgs/PointCloud2`` -> ``(N, 4)`` float32 x, y, z, intensity.
 
     ``source`` names the clouds in the warning about a missing intensity field."""
+    return pointcloud2_with_times(msg, None, path=path, source=source)[0]
+
+
+def pointcloud2_with_times(
+    msg: Any, timestamp: float | None, *, path: str | Path | None = None, source: str | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`pointcloud2_to_xyzi` and the points' times in seconds from ``timestamp`` (the
+    message's time field, :data:`~eliot_lo.io.scans.TIME_NAMES`), or ``None`` without one."""
     arr = _structured(msg, path)
     out = structured_to_xyzi(arr, path, source=source or f"PointCloud2 in {path or 'a message'}")
-    return out[np.isfinite(out[:, :3]).all(axis=1)]  # organised clouds mark missing returns NaN
+    keep = np.isfinite(out[:, :3]).all(axis=1)  # organised clouds mark missing returns NaN
+    times = structured_times(arr[keep], timestamp, path)
+    return out[keep], times
 
 
 def _layout(msg: Any, path: str | Path | None) -> np.dtype:
@@ -231,10 +241,14 @@ class RosbagDataset(ScanDataset):
         self._stamps[index] = _stamp_seconds(msg)
         return msg
 
-    def _decode(self, conn: Any, raw: bytes, index: int) -> np.ndarray:
+    def _decode(self, conn: Any, raw: bytes, index: int) -> tuple[np.ndarray, np.ndarray | None]:
         msg = self._message(conn, raw, index)
+        stamp = self._stamps[index]
         try:
-            return pointcloud2_to_xyzi(msg, path=self.path, source=f"PointCloud2 on {self.topic} in {self.path}")
+            return pointcloud2_with_times(
+                msg, stamp if stamp is not None else self._bag_times[index] * 1e-9, path=self.path,
+                source=f"PointCloud2 on {self.topic} in {self.path}",
+            )
         except EliotError as exc:
             raise EliotError(f"message {index} on {self.topic}: {exc.reason}", path=self.path) from None
 
@@ -249,6 +263,11 @@ class RosbagDataset(ScanDataset):
         return self._given_scale
 
     def __getitem__(self, index: int) -> np.ndarray:
+        return self.scan_with_times(index)[0]
+
+    def scan_with_times(self, index: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Message ``index``'s scan and its points' times in seconds from its stamp (the
+        PointCloud2 time field), or ``None`` without one."""
         n = len(self)
         i = index + n if index < 0 else index
         if not 0 <= i < n:
@@ -262,7 +281,7 @@ class RosbagDataset(ScanDataset):
 
     def __iter__(self) -> Iterator[np.ndarray]:
         for i, (conn, _, raw) in enumerate(self._reader.messages(connections=self._connections)):
-            yield self._decode(conn, raw, i)
+            yield self._decode(conn, raw, i)[0]
 
     @property
     def timestamps(self) -> np.ndarray:

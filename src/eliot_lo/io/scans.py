@@ -8,8 +8,9 @@ Formats
 
 * ``.bin``: KITTI Velodyne, float32 x, y, z, reflectance (:func:`eliot_lo.io.kitti.read_velodyne_bin`).
 * ``.pcd``: the Point Cloud Library format (PCL ``io/pcd_io``), header ``VERSION FIELDS SIZE
-  TYPE COUNT WIDTH HEIGHT VIEWPOINT POINTS DATA``; ``DATA ascii`` and ``DATA binary`` are
-  read, ``binary_compressed`` (LZF) is refused with a clear error. Fields ``x y z`` are
+  TYPE COUNT WIDTH HEIGHT VIEWPOINT POINTS DATA``; ``DATA ascii``, ``binary`` and
+  ``binary_compressed`` (what PCL and pypcd4 write by default: the fields one after the
+  other, LZF-compressed, :func:`lzf_decompress`) are read. Fields ``x y z`` are
   required; the intensity is the first field named like one of :data:`INTENSITY_NAMES`
   (any case: ``intensity``, ``i``, ``reflectance``, ``remission``, ``reflectivity``,
   CloudCompare's ``scalar_intensity`` / ``scalar_Intensity``, ...), else 0 with a warning
@@ -17,6 +18,11 @@ Formats
 * ``.ply``: Stanford PLY (Turk, 1994), ``ascii``, ``binary_little_endian`` and
   ``binary_big_endian``; the ``vertex`` element with ``x y z`` and the same intensity names.
   List properties (faces) are allowed only after the vertex element.
+
+Per-point times: the first field named like one of :data:`TIME_NAMES` (``t``, ``time``,
+``timestamp``, ...; PCD and PLY here, PointCloud2 in :mod:`eliot_lo.io.rosbag`) is kept,
+as seconds from the scan's timestamp (:func:`eliot_lo.io.dataset.point_time_offsets`), by
+``scan_with_times``; deskew reads them.
 
 Timestamps (``timestamps=`` of :class:`ScanFolder`): ``"auto"`` uses ``times.txt`` in the
 folder when present (one per scan, KITTI style), else the file names when every stem is a
@@ -51,12 +57,14 @@ import numpy as np
 
 from eliot_lo.errors import EliotError
 from eliot_lo.io.atomic import atomic_write_bytes
-from eliot_lo.io.dataset import ScanDataset, scale_of_values
+from eliot_lo.io.dataset import ScanDataset, point_time_offsets, scale_of_values
 from eliot_lo.io.kitti import read_times, read_velodyne_bin
 
 __all__ = [
     "SCAN_SUFFIXES",
+    "TIME_NAMES",
     "ScanFolder",
+    "lzf_decompress",
     "read_pcd",
     "read_ply",
     "read_scan",
@@ -72,6 +80,10 @@ INTENSITY_NAMES = (
     "scalar_reflectance", "scalar_remission", "scalar_reflectivity",
 )
 
+#: field names read as per-point times, in order of preference, compared without case
+#: (Ouster ``t``, Velodyne ``time``, Hesai ``timestamp``, Livox ``offset_time``)
+TIME_NAMES = ("t", "time", "timestamp", "time_stamp", "offset_time", "time_offset")
+
 _PCD_TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
               ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}
 _PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
@@ -83,6 +95,24 @@ def intensity_field(names) -> str | None:
     """The field of ``names`` that holds the intensity (see :data:`INTENSITY_NAMES`), or ``None``."""
     lower = {str(n).lower(): n for n in reversed(list(names))}  # the first of equal spellings wins
     return next((lower[k] for k in INTENSITY_NAMES if k in lower), None)
+
+
+def time_field(names) -> str | None:
+    """The field of ``names`` that holds per-point times (see :data:`TIME_NAMES`), or ``None``."""
+    lower = {str(n).lower(): n for n in reversed(list(names))}
+    return next((lower[k] for k in TIME_NAMES if k in lower), None)
+
+
+def structured_times(arr: np.ndarray, timestamp: float | None, path: str | Path | None) -> np.ndarray | None:
+    """Per-point times of structured points (their :func:`time_field`) as seconds from the
+    scan's ``timestamp`` (:func:`~eliot_lo.io.dataset.point_time_offsets`); ``None`` without
+    such a field."""
+    name = time_field(arr.dtype.names or ())
+    if name is None:
+        return None
+    if arr.dtype[name].shape != ():
+        raise EliotError(f"time field {name!r} has {arr.dtype[name].shape[0]} values per point, expected 1", path=path)
+    return point_time_offsets(arr[name], timestamp, path)
 
 
 def check_point_fields(dtype: np.dtype, path: str | Path | None, prefix: str = "") -> None:
@@ -217,29 +247,135 @@ def _pcd_array(path: Path) -> np.ndarray:
             raise EliotError(f"PCD binary data truncated: {len(raw) - pos} bytes, {need} expected", path=path)
         arr = np.frombuffer(raw, dtype=dt, count=n_points, offset=pos)
     elif data == "binary_compressed":
-        raise EliotError(
-            "PCD 'DATA binary_compressed' (LZF) is not supported; convert it with "
-            "`pcl_convert_pcd_ascii_binary IN OUT 1` (binary)",
-            path=path,
-        )
+        arr = _pcd_compressed(raw, pos, names, formats, n_points, path)
     else:
         raise EliotError(f"unknown PCD DATA type {data!r}", path=path)
     check_point_fields(arr.dtype, path)
     return arr
 
 
-def write_pcd(path: str | Path, points: np.ndarray, *, binary: bool = True) -> Path:
-    """Write ``(N, 4)`` points as a PCD file (fields ``x y z intensity``, float32), atomically."""
+def _pcd_compressed(raw: bytes, pos: int, names: list[str], formats: list, n: int, path: Path) -> np.ndarray:
+    """The points of a ``DATA binary_compressed`` body: two uint32 (compressed and raw
+    size), then LZF data that holds each field's values for all points, field after field."""
+    if len(raw) - pos < 8:
+        raise EliotError("PCD binary_compressed data truncated: no sizes", path=path)
+    packed, size = (int(v) for v in np.frombuffer(raw, dtype="<u4", count=2, offset=pos))
+    if len(raw) - pos - 8 < packed:
+        raise EliotError(f"PCD binary_compressed data truncated: {len(raw) - pos - 8} bytes, {packed} expected", path=path)
+    dts = [np.dtype("<" + f) if isinstance(f, str) else np.dtype(("<" + f[0], f[1])) for f in formats]
+    need = n * sum(d.itemsize for d in dts)
+    if size != need:
+        raise EliotError(f"PCD binary_compressed data holds {size} bytes, the header says {need}", path=path)
+    body = lzf_decompress(raw[pos + 8 : pos + 8 + packed], size, path)
+    arr = np.zeros(n, dtype=list(zip(names, dts)))
+    start = 0
+    for name, d in zip(names, dts):
+        arr[name] = np.frombuffer(body, dtype=d, count=n, offset=start)
+        start += n * d.itemsize
+    return arr
+
+
+def lzf_decompress(data: bytes, size: int, path: str | Path | None = None) -> bytes:
+    """LZF (liblzf, Lehmann) ``data`` -> exactly ``size`` bytes; :class:`EliotError` naming
+    ``path`` when the data is damaged. The ``lzf`` module (python-neo-lzf) when installed,
+    else this decoder: control byte ``c < 32``: ``c + 1`` literal bytes follow; else a
+    back reference of ``(c >> 5) + 2`` bytes (7: one more length byte) at distance
+    ``((c & 31) << 8 | next byte) + 1``."""
+    damaged = EliotError(f"PCD binary_compressed data is damaged (LZF: not {size} bytes)", path=path)
+    try:
+        import lzf
+    except ImportError:
+        lzf = None
+    if lzf is not None:
+        out = lzf.decompress(bytes(data), size) if size else b""
+        if out is None or len(out) != size:
+            raise damaged
+        return out
+    out = bytearray()
+    ip, n = 0, len(data)
+    try:
+        while ip < n:
+            ctrl = data[ip]
+            ip += 1
+            if ctrl < 32:
+                out += data[ip : ip + ctrl + 1]
+                ip += ctrl + 1
+                continue
+            length = ctrl >> 5
+            if length == 7:
+                length += data[ip]
+                ip += 1
+            ref = len(out) - ((ctrl & 31) << 8) - data[ip] - 1
+            ip += 1
+            length += 2
+            if ref < 0:
+                raise damaged
+            if ref + length <= len(out):
+                out += out[ref : ref + length]
+            else:  # the copy overlaps what it writes: byte by byte
+                for k in range(length):
+                    out.append(out[ref + k])
+    except IndexError:
+        raise damaged from None
+    if len(out) != size:
+        raise damaged
+    return bytes(out)
+
+
+def _lzf_literals(body: bytes) -> bytes:
+    """``body`` as LZF data of literal runs only (valid for every LZF decoder)."""
+    out = bytearray()
+    for k in range(0, len(body), 32):
+        chunk = body[k : k + 32]
+        out.append(len(chunk) - 1)
+        out += chunk
+    return bytes(out)
+
+
+def write_pcd(
+    path: str | Path, points: np.ndarray, *, binary: bool = True, compressed: bool = False,
+    times: np.ndarray | None = None,
+) -> Path:
+    """Write ``(N, 4)`` points as a PCD file (fields ``x y z intensity``, float32, and ``t``
+    float64 with per-point ``times``), atomically: ``DATA binary``, ``ascii``
+    (``binary=False``) or ``binary_compressed`` (``compressed=True``; LZF by the ``lzf``
+    module when installed, else literal runs)."""
     pts = np.ascontiguousarray(points, dtype="<f4")
     if pts.ndim != 2 or pts.shape[1] != 4:
         raise EliotError(f"points must have shape (N, 4), got {pts.shape}", path=path)
     n = len(pts)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")]
+    if times is not None:
+        fields.append(("t", "<f8"))
+        if np.shape(times) != (n,):
+            raise EliotError(f"{np.size(times)} per-point times for {n} points", path=path)
+    rows = np.zeros(n, dtype=fields)
+    for k, (name, _) in enumerate(fields[:4]):
+        rows[name] = pts[:, k]
+    if times is not None:
+        rows["t"] = times
+    data = "binary_compressed" if compressed else "binary" if binary else "ascii"
     header = (
-        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z intensity\n"
-        f"SIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
-        f"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {'binary' if binary else 'ascii'}\n"
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\n"
+        f"FIELDS {' '.join(f for f, _ in fields)}\nSIZE {' '.join(str(np.dtype(t).itemsize) for _, t in fields)}\n"
+        f"TYPE {' '.join('F' for _ in fields)}\nCOUNT {' '.join('1' for _ in fields)}\nWIDTH {n}\nHEIGHT 1\n"
+        f"VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA {data}\n"
     )
-    return atomic_write_bytes(path, header.encode("ascii") + _points_body(pts, binary))
+    if compressed:
+        body = b"".join(np.ascontiguousarray(rows[f]).tobytes() for f, _ in fields)
+        try:
+            import lzf
+
+            packed = lzf.compress(body) if body else b""
+        except ImportError:
+            packed = None
+        packed = packed or _lzf_literals(body)  # lzf gives None where it cannot shrink the data
+        payload = np.array([len(packed), len(body)], dtype="<u4").tobytes() + packed
+    elif binary:
+        payload = rows.tobytes()
+    else:
+        payload = "".join(" ".join(f"{v:.9g}" for v in row) + "\n" for row in rows.tolist()).encode("ascii")
+    return atomic_write_bytes(path, header.encode("ascii") + payload)
 
 
 def _points_body(pts: np.ndarray, binary: bool) -> bytes:
@@ -446,6 +582,17 @@ class ScanFolder(ScanDataset):
 
     def scan_path(self, index: int) -> Path:
         return self.files[index]
+
+    def scan_with_times(self, index: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Scan ``index`` and its points' times in seconds from its timestamp (a PCD / PLY
+        time field, :data:`TIME_NAMES`), or ``None`` (``.bin``, no such field)."""
+        path = self.files[index]
+        suffix = path.suffix.lower()
+        if suffix not in _STRUCTURED:
+            return self[index], None
+        _check_link(path)
+        arr = _STRUCTURED[suffix](path)
+        return structured_to_xyzi(arr, path), structured_times(arr, float(self.timestamps[index]), path)
 
     @cached_property
     def timestamps(self) -> np.ndarray:

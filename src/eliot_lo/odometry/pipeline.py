@@ -138,12 +138,17 @@ class OdometryPipeline:
             raise EliotError(f"{len(t)} timestamps for {self.start + self.num_frames} frames", path=self._where())
         return t[self._frames()]
 
-    def _read(self, i: int, messages: dict[int, str]) -> np.ndarray | None:
+    def _read(self, i: int, messages: dict[int, str], times: bool = False) -> Any:
         """Scan ``i`` of the run (dataset frame ``start + i``) as the dataset gives it (the
         estimator validates it, :func:`~eliot_lo.odometry.base.as_scan`), or ``None`` when
-        it cannot be read (why: in ``messages``)."""
+        it cannot be read (why: in ``messages``); ``times``: ``(scan, per-point times or
+        None)`` (the dataset's ``scan_with_times``, for deskew)."""
+        k = self.start + i
         try:
-            return self.dataset[self.start + i]
+            if not times:
+                return self.dataset[k]
+            reader = getattr(self.dataset, "scan_with_times", None)
+            return reader(k) if reader is not None else (self.dataset[k], None)
         except (EliotError, OSError) as exc:
             self._skipped(i, exc, messages)
             return None
@@ -213,9 +218,11 @@ class OdometryPipeline:
             task = progress.add_task(est.name, total=n, hz="")
             for i in range(0, n, step):
                 ids = range(i, min(n, i + step))
-                frames = [self._read(k, messages) for k in ids]
+                read = [self._read(k, messages, times=est.deskew) for k in ids]
+                frames = [r[0] if est.deskew and r is not None else r for r in read]
+                point_times = [r[1] if est.deskew and r is not None else None for r in read]
                 t0 = time.perf_counter()
-                outcomes = est.register_many(frames, [float(stamps_before[k]) for k in ids])
+                outcomes = est.register_many(frames, [float(stamps_before[k]) for k in ids], point_times)
                 dt = (time.perf_counter() - t0) * 1000.0
                 for k, outcome in zip(ids, outcomes):  # each frame recorded from its outcome
                     time_ms[k] = dt / len(ids)
