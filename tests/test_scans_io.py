@@ -281,3 +281,46 @@ def test_a_file_name_that_is_no_finite_timestamp_fails_when_the_folder_opens(tmp
     with pytest.raises(EliotError, match="not a finite timestamp") as info:
         ScanFolder(tmp_path)
     assert info.value.path == tmp_path / "1e400.bin"
+
+
+def test_binary_compressed_pcd_folder_reads_like_the_bin_scans(tmp_path, monkeypatch):
+    from eliot_lo.io.kitti import write_velodyne_bin
+    from eliot_lo.io.scans import ScanFolder, lzf_decompress, write_pcd
+
+    rng = np.random.default_rng(3)
+    scans = [rng.normal(scale=20.0, size=(500, 4)).astype(np.float32) for _ in range(2)]
+    (tmp_path / "pcd").mkdir()
+    (tmp_path / "bin").mkdir()
+    for k, s in enumerate(scans):
+        write_pcd(tmp_path / "pcd" / f"{k}.pcd", s, compressed=True, times=np.linspace(-0.05, 0.05, len(s)))
+        write_velodyne_bin(tmp_path / "bin" / f"{k}.bin", s)
+    assert b"DATA binary_compressed" in (tmp_path / "pcd" / "0.pcd").read_bytes()
+    pcd, binary = ScanFolder(tmp_path / "pcd"), ScanFolder(tmp_path / "bin")
+    for k in range(2):
+        np.testing.assert_array_equal(pcd[k], binary[k])
+    points, times = pcd.scan_with_times(1)
+    np.testing.assert_allclose(times, np.linspace(-0.05, 0.05, 500))
+    assert binary.scan_with_times(1)[1] is None
+    # the decoder without the lzf module: literal runs and (overlapping) back references
+    monkeypatch.setitem(__import__("sys").modules, "lzf", None)
+    packed = bytes([2]) + b"abc" + bytes([(4 << 5) | 0, 2])  # "abc", then 6 bytes from 3 back
+    assert lzf_decompress(packed, 9) == b"abcabcabc"
+    with pytest.raises(EliotError, match="damaged"):
+        lzf_decompress(packed[:-1], 9, tmp_path / "x.pcd")
+    raw = (tmp_path / "pcd" / "0.pcd").read_bytes()
+    (tmp_path / "pcd" / "0.pcd").write_bytes(raw[:-10])
+    with pytest.raises(EliotError, match="truncated") as info:
+        pcd[0]
+    assert "0.pcd" in str(info.value)
+
+
+def test_point_time_offsets_units_and_clocks():
+    from eliot_lo.io.dataset import point_time_offsets
+
+    ns = np.array([0, 50_000_000, 100_000_000], dtype=np.uint32)  # Ouster t: ns from the stamp
+    np.testing.assert_allclose(point_time_offsets(ns, 12.0), [0.0, 0.05, 0.1])
+    absolute = 1.7e9 + np.array([0.0, 0.05, 0.1])  # Hesai: absolute seconds
+    np.testing.assert_allclose(point_time_offsets(absolute, 1.7e9 + 0.05), [-0.05, 0.0, 0.05], atol=1e-6)
+    np.testing.assert_allclose(point_time_offsets(absolute, 3.0), [-0.05, 0.0, 0.05], atol=1e-6)  # other clock
+    with pytest.raises(EliotError, match="not finite"):
+        point_time_offsets(np.array([0.0, np.nan]), 0.0)
