@@ -4,17 +4,18 @@ and on the same drive simulated without distortion (the code of ``eliot benchmar
 Simulates (once; kept in ``--data``) KITTI 00's first ``--frames`` frames twice with the
 same world and seed: ``DATA/clean`` and ``DATA/distorted`` (``--motion-distortion``), then
 runs :func:`eliot_lo.odometry.benchmark.run_benchmark` three times (clean; distorted;
-distorted with ``RunFlags(deskew=True)``) and writes one Markdown table of t_rel / r_rel
+distorted with ``RunFlags(deskew=True)``; ``--jobs`` of them at once) and writes one Markdown table of t_rel / r_rel
 per method and run, with the ratios the deskew must reach::
 
     PYTHONPATH=src python3 benchmarks/bench_deskew.py --data /tmp/deskew_data/bench \\
-        --methods gicp,kiss_icp,eliot --frames 300 --markdown benchmarks/results/DAY/deskew.md
+        --methods gicp,kiss_icp,eliot --frames 300 --jobs 3 --markdown benchmarks/results/DAY/deskew.md
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 
@@ -36,6 +37,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--markdown", type=Path)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--jobs", type=int, default=1, help="runs at once (processes; each method has one thread)")
     args = ap.parse_args()
     from eliot_lo.odometry.benchmark import run_benchmark
     from eliot_lo.odometry.registry import RunFlags
@@ -44,11 +46,14 @@ def main() -> None:
     ensure(args.data / "distorted", args.frames, True)
     runs = {"clean": ("clean", False), "distorted": ("distorted", False), "distorted + deskew": ("distorted", True)}
     rows: dict[str, dict[str, tuple[float, float]]] = {}
-    for label, (root, deskew) in runs.items():
-        report = run_benchmark(args.data / root, ["00"], args.methods, flags=RunFlags(deskew=deskew, threads=1),
-                               progress=False)
-        for m in report.methods:
-            rows.setdefault(m, {})[label] = (report.summary[m]["t_rel"], report.summary[m]["r_rel"])
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:  # each run on its own, 1 thread per method
+        futures = {label: pool.submit(run_benchmark, args.data / root, ["00"], args.methods,
+                                      flags=RunFlags(deskew=deskew, threads=1), progress=False)
+                   for label, (root, deskew) in runs.items()}
+        for label, future in futures.items():
+            report = future.result()
+            for m in report.methods:
+                rows.setdefault(m, {})[label] = (report.summary[m]["t_rel"], report.summary[m]["r_rel"])
     lines = ["| method | clean t_rel / r_rel | distorted | distorted + deskew | distorted / deskewed t_rel "
              "(>= 1.5) | deskewed / clean t_rel (<= 1.2) |", "|---|---|---|---|---:|---:|"]
     for m, r in rows.items():

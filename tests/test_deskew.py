@@ -10,6 +10,7 @@ from _helpers_odometry import pose_error
 from _helpers_street import street_drive
 from eliot_lo.core.geometry import inverse, make_se3, rot_z
 from eliot_lo.errors import EliotError
+from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.deskew import azimuth_times, deskew_points, se3_exp, se3_log
 from eliot_lo.odometry.registry import METHODS, RunFlags, make_estimator, resolve
 from eliot_lo.sim.config import SensorConfig
@@ -79,10 +80,30 @@ def test_the_estimator_deskews_with_its_constant_velocity_motion():
     est = make_estimator("gicp", deskew=True)
     for k in range(2):
         est._append(poses[k], 0.1 * k, skipped=False)  # two registered frames: a motion to deskew with
-    out = est.deskew_scan(est._scan(scans[2]), 0.2, None)
+    out = Estimator.deskew_scan(est, est._scan(scans[2]), 0.2, None)  # the base's compensator (ELiOT's)
     err = np.abs(deskew_points(scans[2], azimuth_times(scans[2]), inverse(poses[0]) @ poses[1]) - out).max()
     assert err < 1e-4
-    assert make_estimator("gicp", deskew=True).deskew_scan(scans[0], 0.0, None) is scans[0]  # no motion yet
+    fresh = make_estimator("gicp", deskew=True)
+    assert Estimator.deskew_scan(fresh, scans[0], 0.0, None) is scans[0]  # no motion yet
+    # frame-to-frame ICP and KISS-ICP deskew themselves: they get the scan and its seconds
+    for m in ("gicp", "kiss_icp"):
+        scan, seconds = make_estimator(m, deskew=True).deskew_scan(scans[0], 0.0, None)
+        assert scan is scans[0]
+        np.testing.assert_allclose(seconds, 0.1 * azimuth_times(scans[0]))  # KITTI's sweep before timestamps
+
+
+@pytest.mark.parametrize("method", ["gicp", "kiss_icp"])
+def test_deskew_brings_each_motion_closer_to_the_truth(method):
+    poses, scans = _distorted_drive(8, step=1.5, yaw=0.06)
+    errors = {}
+    for deskew in (False, True):
+        est = _run(method, scans, deskew)
+        rel = [pose_error(inverse(poses[k - 1]) @ poses[k], inverse(est[k - 1]) @ est[k]) for k in range(1, 8)]
+        errors[deskew] = max(r[0] for r in rel), max(r[1] for r in rel)
+    assert errors[True][0] < 0.6 * errors[False][0] and errors[True][0] < 0.01  # m per frame
+    assert errors[True][1] < 0.6 * errors[False][1]  # deg per frame
+    # the world is the first scan's timestamp frame, with deskew too
+    np.testing.assert_allclose(_run(method, scans, True)[0], np.eye(4), atol=1e-12)
 
 
 def test_every_method_takes_the_deskew_setting_and_flag(tmp_path):

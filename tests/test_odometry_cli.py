@@ -203,3 +203,38 @@ def test_attention_cli_png(sim_root, tmp_path, weights, capsys):
     assert "128 queries x 128 keys" in capsys.readouterr().out
     assert main(["attention", str(sim_root), "-w", str(weights), "-s", "09", "-k", "77", "-o", str(out)]) == 2
     assert "--frame must be in 0..76" in capsys.readouterr().err
+
+
+def test_odometry_cli_deskew_uses_the_pcd_time_field(tmp_path, capsys):
+    from _helpers_odometry import pose_error
+    from test_deskew import _distorted_drive
+
+    from eliot_lo.odometry.deskew import azimuth_times
+
+    poses, scans = _distorted_drive(6, step=1.5, yaw=0.06)
+    folder = tmp_path / "pcd"
+    folder.mkdir()
+    for k, s in enumerate(scans):  # scans 0.1 s apart (index rule, 10 Hz); the time field in seconds
+        write_pcd(folder / f"{k:03d}.pcd", s, compressed=True, times=0.1 * azimuth_times(s))
+    errors = {}
+    for flag in ("--no-deskew", "--deskew"):
+        out = tmp_path / flag.strip("-")
+        args = ["odometry", str(folder), "--method", "gicp", flag, "--out", str(out), "--no-progress", "--no-plots"]
+        assert main(args) == 0
+        cfg = yaml.safe_load((out / "config.yaml").read_text())
+        assert cfg["method"]["deskew"] is (flag == "--deskew")
+        est = np.load(out / "poses.npy")
+        errors[flag] = max(pose_error(inverse(poses[k - 1]) @ poses[k], inverse(est[k - 1]) @ est[k])[0]
+                           for k in range(1, 6))
+    assert errors["--deskew"] < 0.6 * errors["--no-deskew"]
+    # the flag overrides the method's setting; the setting alone turns deskew on
+    cfg_file = tmp_path / "m.yaml"
+    cfg_file.write_text("deskew: true\n")
+    out = tmp_path / "from_config"
+    assert main(["odometry", str(folder), "--method", "gicp", "-c", str(cfg_file), "--out", str(out), "--no-progress",
+                 "--no-plots"]) == 0
+    np.testing.assert_allclose(np.load(out / "poses.npy"), np.load(tmp_path / "deskew" / "poses.npy"), atol=1e-9)
+    out = tmp_path / "overridden"
+    assert main(["odometry", str(folder), "--method", "gicp", "-c", str(cfg_file), "--no-deskew", "--out", str(out),
+                 "--no-progress", "--no-plots"]) == 0
+    assert yaml.safe_load((out / "config.yaml").read_text())["method"]["deskew"] is False

@@ -77,7 +77,12 @@ def test_pcd_without_intensity_and_ply_big_endian_with_faces(tmp_path):
     "text, match",
     [
         ("FIELDS x y\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n", "no field"),
-        ("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n", "binary_compressed"),
+        ("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n",
+         "binary_compressed data truncated: no sizes"),
+        ("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n"
+         "\x09\x00\x00\x00\x08\x00\x00\x00\x07abcdefgh", "binary_compressed data holds 8 bytes, the header says 12"),
+        ("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nPOINTS 1\nDATA binary_compressed\n"
+         "\x0d\x00\x00\x00\x0c\x00\x00\x00\x0babcdefgh", "binary_compressed data truncated: 9 bytes, 13 expected"),
         ("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 4\nPOINTS 4\nDATA binary\n\x00\x00", "truncated"),
         ("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nPOINTS 2\nDATA ascii\n1 2 3\n", "header says"),
         ("FIELDS x y z\nSIZE 4 4 4\n", "no DATA"),

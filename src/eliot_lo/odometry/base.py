@@ -32,7 +32,9 @@ registration itself (:meth:`Estimator._register`):
   into the sensor frame of its timestamp before the method sees it
   (:meth:`Estimator.deskew_scan`, :mod:`eliot_lo.odometry.deskew`), from its per-point times
   where the data has them (``point_times``: seconds from the scan's timestamp), else from the
-  azimuth, with the motion of the constant-velocity prediction. Frames are then registered
+  azimuth, with the motion of the constant-velocity prediction; a method that deskews with
+  its own motion overrides :meth:`Estimator.deskew_scan` to hand the scan and its points'
+  seconds (:meth:`Estimator.point_seconds`) to its registration. Frames are then registered
   one at a time (each needs the motion registered before it).
 
 A method registers a frame in three steps, each a hook: :meth:`Estimator._prepare` (per
@@ -267,18 +269,29 @@ class Estimator(abc.ABC):
         shortest interval between the timestamps so far (a dropped scan widens an interval,
         never narrows it). Without timestamps an interval is KITTI's 0.1 s.
         """
-        from eliot_lo.odometry.deskew import azimuth_times, deskew_points
+        from eliot_lo.odometry.deskew import deskew_points
 
         if len(self._poses) < 2:
             return scan
         T_motion = inverse(self._poses[-2]) @ self._poses[-1]
         t0, t1 = self._timestamps[-2], self._timestamps[-1]
         interval = t1 - t0 if t0 is not None and t1 is not None and t1 > t0 else KITTI_FRAME_PERIOD
-        if point_times is None:
-            f = azimuth_times(scan) * ((self._sweep or KITTI_FRAME_PERIOD) / interval)
-        else:
-            f = np.asarray(point_times, dtype=np.float64) / interval
-        return deskew_points(scan, f, T_motion)
+        return deskew_points(scan, self.point_seconds(scan, timestamp, point_times) / interval, T_motion)
+
+    def point_seconds(self, scan: np.ndarray, timestamp: float | None, point_times: np.ndarray | None) -> np.ndarray:
+        """``(N,)`` seconds of each point of ``scan`` from ``timestamp``: ``point_times`` where
+        the data has them, else the azimuth rule (:func:`~eliot_lo.odometry.deskew.azimuth_times`)
+        times one sweep, the shortest interval between the timestamps so far, this one's
+        included (KITTI's 0.1 s before two timestamps)."""
+        from eliot_lo.odometry.deskew import azimuth_times
+
+        if point_times is not None:
+            return np.asarray(point_times, dtype=np.float64).reshape(-1)
+        sweep = self._sweep
+        last = self._timestamps[-1] if self._timestamps else None
+        if timestamp is not None and last is not None and timestamp > last:
+            sweep = float(timestamp) - last if sweep is None else min(sweep, float(timestamp) - last)
+        return azimuth_times(scan) * (sweep or KITTI_FRAME_PERIOD)
 
     def skip_frame(self, timestamp: float | None = None) -> np.ndarray:
         """Account for a frame that could not be read: its pose is the constant-velocity

@@ -60,9 +60,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, range_mask, transform_points
+from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator, FrameToFrameEstimator
-from eliot_lo.odometry.deskew import DESKEW_HELP, azimuth_times, se3_exp, se3_log
+from eliot_lo.odometry.deskew import DESKEW_HELP, azimuth_times, deskew_at_rate, motion_rate, se3_exp, se3_log
 
 __all__ = [
     "BACKENDS",
@@ -101,6 +102,10 @@ class ClassicConfig(BaseModel):
     max_range: float | None = Field(None, gt=0, description="m; farther points are dropped (None: keep)")
     initial_guess: Literal["constant_velocity", "identity"] = "constant_velocity"
     deskew: bool = Field(False, description=DESKEW_HELP)
+    deskew_iterations: int = Field(
+        1, ge=0, description="frame-to-frame ICP with deskew: registrations after the first, each with both scans "
+        "deskewed again by the motion just registered",
+    )
     min_voxels: int = Field(
         100, ge=1, description="fewer points after voxel downsampling: the scan is refused (too small to register)"
     )
@@ -419,6 +424,8 @@ class FrameToFrameICP(FrameToFrameEstimator):
         self.name = name
         self.deskew = cfg.deskew
         self._reg = PairRegistration(self.cfg)
+        # deskew: the reference scan as read, its points' seconds, timestamp and motion rate
+        self._ref: tuple[np.ndarray, np.ndarray, float | None, np.ndarray | None] | None = None
 
     @property
     def last_result(self) -> dict[str, Any]:
@@ -427,16 +434,50 @@ class FrameToFrameICP(FrameToFrameEstimator):
     def gave_up(self) -> bool:
         return bool(self._reg.last_result.get("failed"))
 
+    def deskew_scan(self, scan, timestamp, point_times):
+        """The scan as read and its points' seconds (:meth:`point_seconds`): with deskew,
+        :meth:`_pair` deskews both scans of each pair itself, by the motion it registers."""
+        return scan, self.point_seconds(scan, timestamp, point_times)
+
     def _first(self, points, timestamp):
-        self._reg.set_target(points)
+        if not self.deskew:
+            self._reg.set_target(points)
+            return
+        self._ref = (*points, timestamp, None)
+        self._reg.set_target(points[0])
 
     def _pair(self, points, timestamp, T_ref_guess):
         guess = T_ref_guess if self.cfg.initial_guess == "constant_velocity" else np.eye(4)
-        return self._reg.align(points, guess)
+        if not self.deskew:
+            return self._reg.align(points, guess)
+        return self._deskewed_pair(points, timestamp, guess)
+
+    def _deskewed_pair(self, points, timestamp, guess):
+        """``T_ref_current`` with both scans of the pair deskewed into the sensor frames of
+        their timestamps, at constant velocity between consecutive timestamps (the model of
+        the simulator's ``--motion-distortion``): the current scan at the rate of the motion
+        ``T_ref_current``, the reference at the mean of that rate and its own pair's (its
+        sweep spans both). The motion is the guess, then each registration's result:
+        ``1 + deskew_iterations`` registrations."""
+        scan, seconds = points
+        ref_scan, ref_seconds, ref_stamp, ref_rate = self._ref
+        dt = timestamp - ref_stamp if timestamp is not None and ref_stamp is not None else None
+        dt = dt if dt is not None and dt > 0 else KITTI_FRAME_PERIOD
+        T = guess
+        for _ in range(1 + self.cfg.deskew_iterations):
+            rate = motion_rate(T, dt)
+            ref = rate if ref_rate is None else (rate + ref_rate) / 2.0
+            self._reg.set_target(deskew_at_rate(ref_scan, ref_seconds, ref, dt))
+            source = self._reg.prepare_source(deskew_at_rate(scan, seconds, rate, dt))
+            T, self._reg.last_result = self._reg.refine(source, T)
+        self._reg.advance(source)
+        self._ref = (scan, seconds, timestamp, motion_rate(T, dt))
+        return T
 
     def _reset(self):
         super()._reset()
         self._reg.reset()
+        self._ref = None
 
     def config(self) -> dict[str, Any]:
         return {"method": self.name, **self.cfg.model_dump()}
@@ -455,6 +496,10 @@ class KissICPConfig(BaseModel):
     max_range: float = Field(100.0, gt=0)
     min_range: float = Field(0.0, ge=0)
     deskew: bool = Field(False, description=DESKEW_HELP + "; KISS-ICP's own compensator")
+    deskew_iterations: int = Field(
+        1, ge=0, description="with deskew: registrations after the first, each with the scan deskewed again by "
+        "the motion just registered",
+    )
     voxel_size: float | None = Field(None, gt=0, description="None: max_range / 100 (KISS-ICP's rule)")
     max_points_per_voxel: int = Field(20, ge=1)
     max_num_iterations: int = Field(500, ge=1)
@@ -518,6 +563,18 @@ class KissICPEstimator(Estimator):
     KISS-ICP keeps its own constant-velocity model (``last_pose @ last_delta``), which is
     the same one the base class predicts; on a skipped frame its ``last_pose`` is set to the
     carried-forward pose so both stay in step.
+
+    With ``deskew``, each scan goes through KISS-ICP's own compensator
+    (``Preprocessor.preprocess`` with the points' times, :meth:`deskew_scan`) and its own
+    registration and map, step by step as ``KissICP.register_frame``, with two changes: the
+    motion the compensator is given is ``last_delta`` for the first registration, then the
+    motion that registration found (``1 + deskew_iterations`` registrations, the last one's
+    pose kept), and the first scan, in the map before any motion was known, is deskewed
+    again by the second scan's motion. KISS-ICP 1.3 deskews to the END of the sweep (time 1
+    of its normalised times) and its ``last_pose`` is that of the sweep's end; the pose
+    returned is that of the scan's timestamp, ``last_pose @ exp((s_ref - 1) log(delta))``
+    (``s_ref``: the timestamp in the normalised times; ``delta``: the motion the scan was
+    deskewed with), and the world is the first scan's timestamp frame, as for every method.
     """
 
     name = "kiss_icp"
@@ -529,6 +586,8 @@ class KissICPEstimator(Estimator):
         require_kiss_icp(self.name)
         self._kiss = self._build()
         self._end_ref = np.eye(4)  # T_end_ref of the last registered scan (KISS-ICP's compensator)
+        self._T_ref0_end0 = np.eye(4)  # the first scan's sweep end in the world (its timestamp frame)
+        self._first_scan: tuple[np.ndarray, np.ndarray, float] | None = None  # (xyz, times, s_ref) until redone
 
     def kiss_config(self):
         """The ``kiss_icp.config.KISSConfig`` built from :attr:`cfg` (:func:`kiss_icp_config`)."""
@@ -540,30 +599,61 @@ class KissICPEstimator(Estimator):
         return KissICP(self.kiss_config())
 
     def deskew_scan(self, scan, timestamp, point_times):
-        """The scan and its points' times (seconds, or sweeps by the azimuth rule; KISS-ICP
-        rescales them) for KISS-ICP's own compensator, in :meth:`_register`."""
-        return scan, (azimuth_times(scan) if point_times is None else np.asarray(point_times, dtype=np.float64))
+        """The scan and its points' seconds (:meth:`point_seconds`; KISS-ICP normalises
+        them to its sweep) for KISS-ICP's own compensator, in :meth:`_register`."""
+        return scan, self.point_seconds(scan, timestamp, point_times)
 
     def _register(self, points, timestamp, T_world_pred):
-        scan, times = points if isinstance(points, tuple) else (points, None)
+        if not self.deskew:
+            self._kiss.register_frame(kiss_icp_frame(self.cfg, points), np.zeros(0))
+            return np.asarray(self._kiss.last_pose, dtype=np.float64).copy()
+        scan, times = points
         kiss = self._kiss
-        delta = np.asarray(kiss.last_delta, dtype=np.float64).copy()
-        if times is None or len(times) == 0 or not np.ptp(times) > 0:
-            kiss.register_frame(kiss_icp_frame(self.cfg, scan), np.zeros(0))
-            self._end_ref = np.eye(4)
-        else:
-            kiss.register_frame(kiss_icp_frame(self.cfg, scan), times)
-            s_ref = (0.0 - float(times.min())) / float(np.ptp(times))  # the timestamp, in sweeps
-            self._end_ref = se3_exp((s_ref - 1.0) * se3_log(delta))
-        return np.asarray(kiss.last_pose, dtype=np.float64) @ self._end_ref
+        xyz = kiss_icp_frame(self.cfg, scan)
+        if not np.ptp(times) > 0:
+            raise EliotError("kiss_icp: every point of the scan has the same time (nothing to deskew)")
+        s_ref = (0.0 - float(times.min())) / float(np.ptp(times))  # the timestamp, in KISS-ICP's times
+        T_guess = kiss.last_pose @ kiss.last_delta
+        sigma = float(kiss.adaptive_threshold.get_threshold())
+        delta = np.asarray(kiss.last_delta, dtype=np.float64)
+        T_new = T_guess
+        for i in range(1 + self.cfg.deskew_iterations if self._poses else 1):
+            if i > 0:
+                delta = np.linalg.inv(kiss.last_pose) @ T_new
+            if i > 0 and self._first_scan is not None:  # the first scan again, by this motion
+                first = kiss.preprocessor.preprocess(*self._first_scan[:2], delta)
+                kiss.local_map.clear()
+                kiss.local_map.update(kiss.voxelize(first)[1], np.eye(4))
+            source, frame_downsample = kiss.voxelize(kiss.preprocessor.preprocess(xyz, times, delta))
+            T_new = np.asarray(
+                kiss.registration.align_points_to_map(
+                    points=source, voxel_map=kiss.local_map, initial_guess=T_new,
+                    max_correspondance_distance=3.0 * sigma, kernel=sigma,
+                ),
+                dtype=np.float64,
+            )
+        if not self._poses:
+            self._first_scan = (xyz, times, s_ref)
+        elif self._first_scan is not None:  # the world: the first scan's timestamp frame
+            self._T_ref0_end0 = inverse(se3_exp((self._first_scan[2] - 1.0) * se3_log(delta)))
+            self._first_scan = None
+        # the update step of KissICP.register_frame
+        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_guess) @ T_new)
+        kiss.local_map.update(frame_downsample, T_new)
+        kiss.last_delta = np.linalg.inv(kiss.last_pose) @ T_new
+        kiss.last_pose = T_new
+        self._end_ref = se3_exp((s_ref - 1.0) * se3_log(delta))
+        return self._T_ref0_end0 @ T_new @ self._end_ref
 
     def _on_skip(self, T_world_pred, timestamp):
-        if self._poses:  # KISS-ICP's pose is its sweep end's
-            self._kiss.last_pose = T_world_pred @ inverse(self._end_ref)
+        if self._poses:  # KISS-ICP's pose is its sweep end's, in its world
+            self._kiss.last_pose = inverse(self._T_ref0_end0) @ T_world_pred @ inverse(self._end_ref)
 
     def _reset(self):
         self._kiss = self._build()
         self._end_ref = np.eye(4)
+        self._T_ref0_end0 = np.eye(4)
+        self._first_scan = None
 
     def config(self) -> dict[str, Any]:
         return {"method": self.name, **self.cfg.model_dump()}

@@ -22,9 +22,12 @@ Per-point times, as offsets from the scan's timestamp:
 The motion within the sweep (:func:`deskew_points`): a point at offset ``f`` (in units of
 the motion interval) moves by ``T_ref_f = (exp(f * omega), f * t)``, with ``omega`` the
 rotation vector and ``t`` the translation of the motion over that interval; the same
-interpolation the simulator fires its columns from. The estimators take the motion from
-their constant-velocity prediction (:meth:`eliot_lo.odometry.base.Estimator.deskew_scan`),
-KISS-ICP from its own compensator (:class:`eliot_lo.odometry.classic.KissICPEstimator`).
+interpolation the simulator fires its columns from. Where the motion comes from: the
+learned methods, the constant-velocity prediction
+(:meth:`eliot_lo.odometry.base.Estimator.deskew_scan`); frame-to-frame ICP, the motion it
+registers, for both scans of each pair (:class:`eliot_lo.odometry.classic.FrameToFrameICP`);
+KISS-ICP, its own compensator given the motion it registers
+(:class:`eliot_lo.odometry.classic.KissICPEstimator`).
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ import numpy as np
 
 from eliot_lo.core.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 
-__all__ = ["DESKEW_HELP", "azimuth_times", "deskew_points", "se3_exp", "se3_log"]
+__all__ = ["DESKEW_HELP", "azimuth_times", "deskew_at_rate", "deskew_points", "motion_rate", "se3_exp", "se3_log"]
 
 
 def azimuth_times(xyz: np.ndarray) -> np.ndarray:
@@ -62,6 +65,25 @@ def deskew_points(points: np.ndarray, f: np.ndarray, T_motion: np.ndarray) -> np
         xyz = xyz * c + np.cross(k, xyz) * s + np.outer(xyz @ k, k) * (1.0 - c)
     out[:, :3] = xyz + f[:, None] * t
     return out
+
+
+def motion_rate(T_motion: np.ndarray, interval: float) -> np.ndarray:
+    """``(omega, t)`` ``(6,)`` per second of a motion ``T_ref_next`` ``(4, 4)`` over
+    ``interval`` seconds: its rotation vector and translation divided by the interval (the
+    constant-velocity model of :func:`deskew_points` and of the simulator)."""
+    T = np.asarray(T_motion, dtype=np.float64)
+    return np.concatenate([matrix_to_axis_angle(T[:3, :3]), T[:3, 3]]) / float(interval)
+
+
+def deskew_at_rate(points: np.ndarray, seconds: np.ndarray, rate: np.ndarray, interval: float) -> np.ndarray:
+    """:func:`deskew_points` at a rate (:func:`motion_rate`): ``seconds`` ``(N,)`` from the
+    reference time; ``interval``: any span of the order of the points' times (the motion
+    is built over it, so its rotation stays below pi)."""
+    rate = np.asarray(rate, dtype=np.float64) * float(interval)
+    T = np.eye(4)
+    T[:3, :3] = axis_angle_to_matrix(rate[:3])
+    T[:3, 3] = rate[3:]
+    return deskew_points(points, np.asarray(seconds, dtype=np.float64) / float(interval), T)
 
 
 def _hat(w: np.ndarray) -> np.ndarray:
