@@ -127,3 +127,13 @@ def test_deskewing_registers_one_frame_at_a_time_and_checks_the_times():
     np.testing.assert_allclose(given, one, atol=1e-6)
     with pytest.raises(EliotError, match="per-point times"):
         make_estimator("gicp", deskew=True).register_frame(scans[0], 0.0, np.zeros(3))
+
+
+@pytest.mark.parametrize("method", ["gicp", "kiss_icp"])
+def test_a_time_field_of_zeros_registers_the_scans_as_they_are(method):
+    poses, scans = _distorted_drive(4, step=1.0, yaw=0.05)
+    plain = _run(method, scans, False)
+    est = make_estimator(method, deskew=True)
+    zeros = np.stack([est.register_frame(s, 0.1 * k, np.zeros(len(s))) for k, s in enumerate(scans)])
+    assert np.all(np.isfinite(zeros))
+    np.testing.assert_allclose(zeros, plain, atol=2e-3)  # registered again from its own result: the same minimum

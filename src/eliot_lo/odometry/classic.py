@@ -610,9 +610,10 @@ class KissICPEstimator(Estimator):
         scan, times = points
         kiss = self._kiss
         xyz = kiss_icp_frame(self.cfg, scan)
-        if not np.ptp(times) > 0:
-            raise EliotError("kiss_icp: every point of the scan has the same time (nothing to deskew)")
-        s_ref = (0.0 - float(times.min())) / float(np.ptp(times))  # the timestamp, in KISS-ICP's times
+        if np.ptp(times) > 0:
+            s_ref = (0.0 - float(times.min())) / float(np.ptp(times))  # the timestamp, in KISS-ICP's times
+        else:  # one time for every point (a time field of zeros): the scan as it is, its own "end"
+            times, s_ref = np.zeros(0), 1.0
         T_guess = kiss.last_pose @ kiss.last_delta
         sigma = float(kiss.adaptive_threshold.get_threshold())
         delta = np.asarray(kiss.last_delta, dtype=np.float64)
