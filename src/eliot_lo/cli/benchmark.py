@@ -13,7 +13,7 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
+from eliot_lo.cli._options import DESKEW_HELP, RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
 
 
 def benchmark(
@@ -39,6 +39,7 @@ def benchmark(
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show progress bars.")] = True,
     rerun: Annotated[Path | None, typer.Option("--rerun", help=RERUN_HELP)] = None,
     visualize: Annotated[bool, typer.Option("--visualize", help=VISUALIZE_HELP)] = False,
+    deskew: Annotated[bool | None, typer.Option("--deskew/--no-deskew", help=DESKEW_HELP)] = None,
 ) -> int:
     """Compare odometry methods on KITTI-layout sequences (the paper's Table II, with speed)."""
     from rich.console import Console
@@ -65,7 +66,8 @@ def benchmark(
     with restoring_torch_threads():
         report = run_benchmark(
             data, sequences, methods, method_options=config,
-            flags=RunFlags(weights=weights, device=device, threads=threads, rerun=rerun, visualize=visualize),
+            flags=RunFlags(weights=weights, device=device, threads=threads, rerun=rerun, visualize=visualize,
+                           deskew=deskew),
             max_frames=max_frames, out_dir=out, overwrite=overwrite, progress=progress, console=console,
         )
     out = Console()

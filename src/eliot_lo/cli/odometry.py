@@ -6,7 +6,7 @@ ROS 2 bag folder with PointCloud2 scans (``--topic``). The results folder is des
 :mod:`eliot_lo.odometry.results`. ``-c`` gives the method's settings, or replays a results
 folder's ``config.yaml``; the method's settings come from
 :func:`eliot_lo.odometry.registry.resolve` (a flag overrides a setting only when it is
-given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``). ``--threads``,
+given: ``--weights``, ``--device``, ``--batch-size``, ``--threads``, ``--deskew``). ``--threads``,
 ``--frames``, ``--rerun`` and ``--visualize`` are described in :mod:`eliot_lo.cli._options`.
 ``--save-map`` adds ``map.ply`` to the results folder (:mod:`eliot_lo.mapping`).
 """
@@ -18,7 +18,7 @@ from typing import Annotated
 
 import typer
 
-from eliot_lo.cli._options import FRAMES_HELP, RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
+from eliot_lo.cli._options import DESKEW_HELP, FRAMES_HELP, RERUN_HELP, THREADS_HELP, VISUALIZE_HELP
 
 
 def odometry(
@@ -45,6 +45,7 @@ def odometry(
     batch_size: Annotated[
         int | None, typer.Option("--batch-size", help="eliot: scans per batch (offline batched mode; default 1).")
     ] = None,
+    deskew: Annotated[bool | None, typer.Option("--deskew/--no-deskew", help=DESKEW_HELP)] = None,
     plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Write PNG figures when ground truth exists.")] = True,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show the progress bar.")] = True,
     save_map: Annotated[
@@ -82,7 +83,7 @@ def odometry(
         raise EliotError("--map-voxel and --map-max-points are settings of --save-map, which is not given")
     check_recording(rerun, visualize, inputs=[data, config, weights])
     flags = RunFlags(
-        weights=weights, device=device, batch_size=batch_size, threads=threads,
+        weights=weights, device=device, batch_size=batch_size, threads=threads, deskew=deskew,
         map=MapSettings(**{k: v for k, v in (("voxel_size", map_voxel), ("max_points", map_max_points)) if v is not None})
         if save_map else None,
         rerun=rerun, visualize=visualize,
