@@ -82,6 +82,11 @@ def test_evo_ape_equals_our_ate(kitti_root, partial_run, tmp_path, capsys):
     assert ours > 1e-4
     assert _evo_ape(gt, est, tum=False, align=True) == pytest.approx(ours, rel=1e-9, abs=1e-12)
     assert json.loads((out / "metrics.json").read_text())["summary"]["ate_rmse"] == pytest.approx(ours, rel=1e-9)
+    # the folder scored against its own ground truth file: the same figure
+    rc, _, err = run(capsys, "evaluate", gt, out, "--align", "se3", "--json", tmp_path / "own.json")
+    assert rc == 0, err
+    own = json.loads((tmp_path / "own.json").read_text())["sequences"]
+    assert [v["ate_rmse"] for v in own.values()] == [pytest.approx(ours, rel=1e-9)]
     # without alignment the two files are the same frames from the same start
     shutil.copy(gt, tmp_path / "gt.txt")
     shutil.copy(est, tmp_path / "est.txt")

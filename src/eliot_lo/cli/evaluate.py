@@ -26,7 +26,8 @@ matched to the ground truth in order, as KITTI files are.
 
 An estimate shorter than its ground truth (a ``--max-frames`` or ``--frames A:B`` run) is
 scored on the frames it covers, and the output says so: a results folder says where it
-starts; for a plain poses file the user says it with ``--frames A:B`` (B - A poses), else
+starts (against a ground truth of exactly its length, its own ``gt_kitti.txt``, from that
+file's start); for a plain poses file the user says it with ``--frames A:B`` (B - A poses), else
 it is an error, as is a longer one. ``--json`` and ``--plots`` are written like every
 command's outputs: all of them at the end, or none. ``--plots`` holds the overlay of all
 estimates (:func:`eliot_lo.plots.plot_comparison`). The ATE is without alignment unless
@@ -314,6 +315,8 @@ def _first_frame(est: _Estimate, n: int, n_gt: int, frames: str | None) -> tuple
     from eliot_lo.cli._options import frame_range
     from eliot_lo.errors import EliotError
 
+    if est.from_results and n == n_gt:  # the run's own ground truth (its gt_kitti.txt): from its start
+        return 0, n
     if frames is None or est.from_results:
         if n < n_gt and not est.from_results:
             raise EliotError(
