@@ -168,11 +168,10 @@ STRICT = ("43", "61")
 def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: int | None, out_dir: Path | None = None):
     """One :func:`run_benchmark` of :data:`METHODS` on ``seqs`` (each run's results folder
     under ``out_dir`` when given, written as soon as it finished)."""
-    from eliot_lo.cli._options import method_thread_options
     from eliot_lo.odometry.benchmark import run_benchmark
+    from eliot_lo.odometry.registry import RunFlags
 
-    options = {m: method_thread_options(m, threads, {}, override=True) for m in METHODS}
-    return run_benchmark(root, seqs, list(METHODS), weights=weights, method_options=options,
+    return run_benchmark(root, seqs, list(METHODS), flags=RunFlags(weights=weights, threads=threads),
                          max_frames=max_frames, progress=False, out_dir=out_dir, overwrite=True)  # fmt: skip
 
 

@@ -33,6 +33,22 @@ def test_every_benchmark_script_imports_and_parses_its_options(monkeypatch, caps
     assert "usage" in capsys.readouterr().out.lower()
 
 
+@pytest.mark.parametrize("script", SCRIPTS, ids=[p.stem for p in SCRIPTS])
+def test_every_name_a_benchmark_script_imports_from_the_package_exists(script):
+    """Also the imports inside functions, which --help does not reach."""
+    import ast
+    import importlib
+
+    missing = []
+    for node in ast.walk(ast.parse(script.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("eliot_lo"):
+            module = importlib.import_module(node.module)
+            for alias in node.names:
+                if not hasattr(module, alias.name) and importlib.util.find_spec(f"{node.module}.{alias.name}") is None:
+                    missing.append(f"{node.module}.{alias.name} (line {node.lineno})")
+    assert not missing, missing
+
+
 @pytest.mark.parametrize("preset", ["small_flow", "tiny"])
 def test_the_network_benchmark_runs_every_variant(monkeypatch, preset):
     """``bench_model.py``'s measurements (size, FLOPs, latency, training step, streaming split)
