@@ -108,6 +108,7 @@ def test_benchmark_refuses_any_nonempty_out_without_overwrite(capsys, tmp_path):
 
 def test_oserror_is_one_line_exit_2(capsys, monkeypatch, poses):
     import eliot_lo.io.kitti as kitti
+    import eliot_lo.io.poses  # noqa: F401 (imported first: its own reference stays the real reader)
 
     def broken(path, *args, **kwargs):
         raise OSError(errno.EIO, "Input/output error", str(path))
