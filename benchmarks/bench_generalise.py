@@ -10,7 +10,11 @@ Simulates (once; kept in ``--data``) held-out drives that no training preset use
 * ``54``: HDL-64 with ``--motion-distortion --moving-vehicles`` (seed 114);
 * ``55`` / ``56``: every 2nd / every 3rd scan of one HDL-64 random drive (seed 115).
 
-and runs ``--methods`` (default ``eliot,gicp,kiss_icp``) on all of them in one
+``--suite fresh`` (run with ``--frames 200``): 18 more drives, two or three seeds each of
+HDL-64, HDL-64 with distortion and moving vehicles, VLP-16, VLP-16 with both, HDL-32,
+OS-128, and every 2nd / 3rd scan (:data:`FRESH`).
+
+Runs ``--methods`` (default ``eliot,gicp,kiss_icp``) on all of them in one
 :func:`eliot_lo.odometry.benchmark.run_benchmark` call (the code of ``eliot benchmark``):
 t_rel % / r_rel deg/100 m per drive and the frame rate of each method in the same run.
 
@@ -51,9 +55,38 @@ DRIVES = {
     "55": ("random", 115, {}, 2, 0),
     "56": ("random", 115, {}, 3, 0),
 }  # fmt: skip
+#: The fresh suite (``--suite fresh``): several seeds of each case, none used by a training
+#: preset or by the held-out drives above; run with ``--frames 200``.
+FRESH = {
+    "61": ("random", 7, {}, 1, 0), "62": ("random", 201, {}, 1, 0), "63": ("random", 202, {}, 1, 0),
+    "64": ("random", 7, {"motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "65": ("random", 203, {"motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "66": ("random", 204, {"motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "67": ("random", 7, {"sensor": "vlp16"}, 1, 0), "68": ("random", 205, {"sensor": "vlp16"}, 1, 0),
+    "69": ("random", 206, {"sensor": "vlp16"}, 1, 0),
+    "70": ("random", 7, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "71": ("random", 207, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "72": ("random", 208, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "73": ("random", 209, {"sensor": "hdl32"}, 1, 0), "74": ("random", 210, {"sensor": "hdl32"}, 1, 0),
+    "75": ("random", 211, {"sensor": "os128"}, 1, 0), "76": ("random", 212, {"sensor": "os128"}, 1, 0),
+    "77": ("random", 213, {}, 2, 0), "78": ("random", 213, {}, 3, 0),
+}  # fmt: skip
+HELD = list(DRIVES)
+DRIVES.update(FRESH)
 LABELS = {"07": "HDL-64 07", "08": "HDL-64 08 (from frame 100)", "09": "HDL-64 09", "10": "HDL-64 10",
           "21": "HDL-64 random 101", "22": "HDL-64 random 102", "51": "HDL-32", "52": "VLP-16",
           "53": "OS-128", "54": "distortion + moving", "55": "every 2nd scan", "56": "every 3rd scan"}  # fmt: skip
+
+
+def _label(opts: dict, step: int) -> str:
+    name = {"vlp16": "VLP-16", "hdl32": "HDL-32", "os128": "OS-128"}.get(opts.get("sensor", ""), "HDL-64")
+    if opts.get("motion_distortion"):
+        name += " + distortion + moving"
+    return name + {1: "", 2: ", every 2nd scan", 3: ", every 3rd scan"}[step]
+
+
+LABELS.update({s: f"{_label(o, st)} (seed {sd})" for s, (_, sd, o, st, _) in FRESH.items()})
+SUITES = {"held": HELD, "fresh": list(FRESH)}
 
 
 def ensure(root: Path, seq: str, frames: int) -> None:
@@ -114,7 +147,8 @@ def main() -> None:
     ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root for the held-out drives")
     ap.add_argument("--weights", type=Path, default=None, help="default: the shipped weights")
     ap.add_argument("--frames", type=int, default=300)
-    ap.add_argument("--drives", default=",".join(DRIVES))
+    ap.add_argument("--suite", choices=sorted(SUITES), default="held", help="which drives (default: held)")
+    ap.add_argument("--drives", default=None, help="comma-separated drive ids (default: the suite's)")
     ap.add_argument("--methods", default="eliot,gicp,kiss_icp")
     ap.add_argument("--pair", type=Path, default=None, help="two-scan folder with T_target_source.txt")
     ap.add_argument("--seeds", type=int, default=0, help="seed-spread check over this many seeds")
@@ -132,7 +166,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     args.weights = args.weights or shipped_weights()
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    seqs = [s.strip() for s in args.drives.split(",") if s.strip()]
+    seqs = SUITES[args.suite] if args.drives is None else [s.strip() for s in args.drives.split(",") if s.strip()]
     results: dict = {"command": " ".join(sys.argv)}
     if seqs:
         for s in seqs:

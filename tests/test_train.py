@@ -19,7 +19,7 @@ from eliot_lo.core.geometry import (
 from eliot_lo.errors import EliotError
 from eliot_lo.io.factory import open_sequences
 from eliot_lo.train.augment import (
-    PairAugmenter, perturb_p, perturb_q, point_noise, random_rigid_motion, remount_pair, yaw_pair,
+    PairAugmenter, mirror_pair, perturb_p, perturb_q, point_noise, random_rigid_motion, remount_pair, yaw_pair,
 )
 from eliot_lo.train.config import AugmentConfig, OptimConfig, load_experiment_config
 from eliot_lo.train.data import (
@@ -130,6 +130,22 @@ def test_perturbations_keep_label_consistent(rng):
     p5, q5, T5 = remount_pair(p, q, T, S)
     np.testing.assert_allclose(transform_points(T5, q5)[:, :3], p5[:, :3], atol=1e-4)
     assert not np.allclose(T5, T, atol=1e-3)
+
+
+def test_mirror_is_a_proper_motion_of_the_mirrored_pair(rng):
+    p, q, T = _pair(rng)
+    p6, q6, T6 = mirror_pair(p, q, T)
+    np.testing.assert_allclose(transform_points(T6, q6)[:, :3], p6[:, :3], atol=1e-4)
+    np.testing.assert_allclose(np.linalg.det(T6[:3, :3]), 1.0, atol=1e-9)  # a rotation, not a reflection
+    np.testing.assert_array_equal(p6[:, [0, 2, 3]], p[:, [0, 2, 3]])
+    np.testing.assert_array_equal(p6[:, 1], -p[:, 1])
+    # a left turn becomes a right turn of the same size; forward motion is kept
+    yaw = lambda M: np.arctan2(M[1, 0], M[0, 0])  # noqa: E731
+    assert yaw(T6) == pytest.approx(-yaw(T)) and T6[0, 3] == pytest.approx(T[0, 3])
+    assert T6[1, 3] == pytest.approx(-T[1, 3])
+    cfg = AugmentConfig(point_noise_std=0.0, perturb_prob=0.0, mirror_prob=1.0)
+    a = PairAugmenter(cfg)(p, q, T, np.random.default_rng(0))
+    np.testing.assert_allclose(a[2], T6)
 
 
 def test_augmenter_consistent_and_seeded(rng):

@@ -13,6 +13,11 @@ into P) and keep the label consistent with the points:
 * :func:`yaw_pair` rotates both clouds by the same ``R``: ``T_P'_Q' = R @ T_P_Q @ inv(R)``.
 * :func:`remount_pair` moves both clouds by the same ``S`` (a sensor mounted higher or lower
   and tilted): ``T_P'_Q' = S @ T_P_Q @ inv(S)``, as the yaw.
+* :func:`mirror_pair` reflects both clouds in the LiDAR's x-z plane (``y -> -y``, ``M``):
+  ``T_P'_Q' = M @ T_P_Q @ M``, a proper motion again (``M`` is its own inverse). The pair
+  of the mirrored street: traffic on the other side, turns the other way, the sweep turning
+  the other way. A network that saw only right-hand traffic can learn a yaw that leans
+  with the side the near structure is on; mirrored pairs cancel that lean.
 * :func:`point_noise` adds clipped Gaussian noise to the coordinates (label unchanged).
 
 Everything is numpy (float32 points, float64 transforms) and draws from an explicit
@@ -32,6 +37,7 @@ __all__ = [
     "perturb_q",
     "point_noise",
     "random_rigid_motion",
+    "mirror_pair",
     "remount_pair",
     "yaw_pair",
 ]
@@ -80,6 +86,22 @@ def remount_pair(
     return transform_points(S, points_p), transform_points(S, points_q), S @ T_p_q @ inverse(S)
 
 
+_MIRROR = np.diag([1.0, -1.0, 1.0, 1.0])
+
+
+def mirror_pair(
+    points_p: np.ndarray, points_q: np.ndarray, T_p_q: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Both clouds with ``y -> -y`` (other columns kept); label ``M @ T_P_Q @ M``,
+    ``M = diag(1, -1, 1, 1)``."""
+    def flip(x: np.ndarray) -> np.ndarray:
+        out = np.array(x, dtype=np.float32, copy=True)
+        out[:, 1] = -out[:, 1]
+        return out
+
+    return flip(points_p), flip(points_q), _MIRROR @ np.asarray(T_p_q, dtype=np.float64) @ _MIRROR
+
+
 def point_noise(points: np.ndarray, std: float, clip: float, rng: np.random.Generator) -> np.ndarray:
     """Add ``N(0, std^2)`` noise, clipped to ``[-clip, clip]``, to x, y, z (intensity kept)."""
     out = np.array(points, dtype=np.float32, copy=True)
@@ -96,7 +118,7 @@ class PairAugmenter:
     """Apply :class:`~eliot_lo.train.config.AugmentConfig` to a pair.
 
     Order: rigid perturbation of one cloud, then the shared yaw, the shared mount change,
-    then point noise (noise is
+    the mirror, then point noise (noise is
     a sensor effect and does not change the label). ``__call__(p, q, T_p_q, rng)`` returns
     ``(p', q', T_p'_q')``; the caller owns the generator (the pair dataset seeds it by
     ``(seed, epoch, index)``).
@@ -130,6 +152,8 @@ class PairAugmenter:
             R = axis_angle_to_matrix(np.array([rng.uniform(-tilt, tilt), rng.uniform(-tilt, tilt), 0.0]))
             S = make_se3(R, np.array([0.0, 0.0, rng.uniform(-cfg.mount_max_height, cfg.mount_max_height)]))
             p, q, T = remount_pair(p, q, T, S)
+        if cfg.mirror_prob > 0.0 and rng.uniform() < cfg.mirror_prob:
+            p, q, T = mirror_pair(p, q, T)
         p = point_noise(p, cfg.point_noise_std, cfg.point_noise_clip, rng)
         q = point_noise(q, cfg.point_noise_std, cfg.point_noise_clip, rng)
         return p, q, T

@@ -131,6 +131,8 @@ class AugmentConfig(_Section):
     * With probability ``mount_prob``, both clouds are moved by the same ``S`` (height offset
       up to ``mount_max_height``, roll and pitch up to ``mount_max_tilt_deg``), the label
       conjugated alike: another sensor mount.
+    * With probability ``mirror_prob``, both clouds are mirrored (``y -> -y``) and the label
+      conjugated by the mirror: the street of the other traffic side.
 
     Every draw comes from ``numpy.random.default_rng((seed, epoch, index))``, so a pair is
     augmented the same way after a resume and on any number of workers or GPUs.
@@ -152,6 +154,9 @@ class AugmentConfig(_Section):
         "mounting height (1.73 m)"))
     mount_max_height: float = Field(default=0.5, ge=0.0, description="m")
     mount_max_tilt_deg: float = Field(default=3.0, ge=0.0, le=45.0)
+    mirror_prob: float = Field(default=0.0, ge=0.0, le=1.0, description=(
+        "probability of mirroring the pair (y -> -y, the label conjugated): the street of the "
+        "other traffic side, turns and sweep the other way"))
 
 
 class OptimConfig(_Section):
