@@ -66,7 +66,7 @@ FRESH = {
     "69": ("random", 206, {"sensor": "vlp16"}, 1, 0),
     "70": ("random", 7, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
     "71": ("random", 207, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
-    "72": ("random", 208, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
+    "72": ("random", 214, {"sensor": "vlp16", "motion_distortion": True, "moving_vehicles": True}, 1, 0),
     "73": ("random", 209, {"sensor": "hdl32"}, 1, 0), "74": ("random", 210, {"sensor": "hdl32"}, 1, 0),
     "75": ("random", 211, {"sensor": "os128"}, 1, 0), "76": ("random", 212, {"sensor": "os128"}, 1, 0),
     "77": ("random", 213, {}, 2, 0), "78": ("random", 213, {}, 3, 0),

@@ -10,6 +10,7 @@ from _helpers_model import rigid_pairs
 from _helpers_street import street_cloud
 from eliot_lo.errors import EliotError
 from eliot_lo.model import build_model, load_model_config
+from eliot_lo.model.geometry_torch import matrix_to_dual_quat
 from eliot_lo.model.preprocess import prepare_scan, voxel_budget
 from eliot_lo.model.serialization import save_weights
 from eliot_lo.io.dataset import unit_intensity
@@ -268,3 +269,36 @@ def test_coarse_check_sends_the_main_pass_from_no_motion_only_when_that_is_clear
     assert start(0.2, 0.3) == pytest.approx(0.3)  # both explain the scans: the coarse pose
     stage.check_radius = None
     assert start(0.5, 3.5) == pytest.approx(3.5)  # the check off: always the coarse pose
+
+
+def test_refine_passes_start_each_pass_from_the_pose_of_the_one_before(rng, monkeypatch):
+    import eliot_lo.model.flow as flow
+
+    cfg = load_model_config("small_c2f", **C2F_TINY)
+    one = build_model(cfg).eval()
+    three = build_model(load_model_config("small_c2f", **{**C2F_TINY, "irfe": {**C2F_TINY["irfe"], "refine_passes": 3}}))
+    assert three.refine.passes == 3 and one.refine.passes == 1
+    three.load_state_dict(one.state_dict(), strict=True)  # no new weights: one-pass files load
+    looked: list[float] = []
+    real_into_q = flow.into_q
+
+    def spy(p, T):
+        looked.append(float(T[0, 0, 3]))
+        return real_into_q(p, T)
+
+    fits = iter([0.7, 0.8, 0.9])  # the pose of each refine pass
+
+    def fake_fit(head, tokens, p, q_hat, valid, normals):
+        T = _shift(next(fits)).to(p.dtype).expand(p.shape[0], 4, 4)
+        return matrix_to_dual_quat(T).float(), torch.ones(p.shape[:2]), T, None
+
+    monkeypatch.setattr(flow, "into_q", spy)
+    monkeypatch.setattr(flow, "fit_pose", fake_fit)
+    stage = three.refine
+    p = torch.zeros(1, 8, 3)
+    q_points = torch.from_numpy(rng.normal(size=(1, 64, 3))).float()
+    with torch.no_grad():
+        dq, *_ = stage(torch.zeros(1, 8, 32), p, torch.zeros(1, 8, three.sa.out_dim), q_points,
+                       torch.zeros(1, 64, three.sa.out_dim), _shift(0.5).float(), None)
+    assert looked == pytest.approx([0.5, 0.7, 0.8])  # pass 1 looks from T1, pass 2 from pass 1's pose, ...
+    np.testing.assert_allclose(dq.numpy(), matrix_to_dual_quat(_shift(0.9)).float().numpy(), atol=1e-6)

@@ -182,6 +182,9 @@ class IRFEConfig(_Section):
         "around where the first pose puts P's keypoints in Q (coarse to fine, PWCLO-Net's "
         "warping); its pose is the output. None: one pass."))
     refine_k: int | None = Field(None, ge=1, description="candidates of the second pass (None: k)")
+    refine_passes: int = Field(1, ge=1, description=(
+        "times the refine pass runs, each from the pose of the one before (the same weights; "
+        "no new parameters, so weights trained with one pass load with more)"))
     coarse_radius: float | None = Field(None, gt=0.0, description=(
         "'knn' with head.kind 'plane' or 'kabsch': a first, coarse correspondence pass with "
         "candidates up to this radius (m) for every coarse_stride-th keypoint of P, with a pose "

@@ -201,6 +201,7 @@ def build_model(cfg: ModelConfig | str) -> ELiOT | CorrespondenceELiOT:
             refine = RefineStage(
                 sa.out_dim, tr.enc_dim, cfg.irfe.mlp, cfg.irfe.refine_k or cfg.irfe.k,
                 cfg.irfe.refine_radius, hd.weight_hidden, backend=sa_cfg.backend, plane=plane,
+                passes=cfg.irfe.refine_passes,
             )  # fmt: skip
         if cfg.irfe.coarse_radius is not None and cfg.irfe.mode == "knn":
             coarse = CoarseStage(

@@ -315,22 +315,32 @@ class RefineStage(nn.Module):
     :class:`PlaneHead`) whose weights read ``[token_i, e2_i]`` fits the new soft
     correspondences to ``p_i``: the result is the full ``T_P_Q``, not an increment.
 
+    ``passes`` (``irfe.refine_passes``): the pass is run that many times, each from the pose
+    of the one before (the same weights; a fixed-point iteration of the warping). The soft
+    matches of one pass lean towards where it looked, so one pass gives back part of the
+    distance between the first estimate and the truth; a further pass gives back part of
+    what is left.
+
     forward(tokens ``[B, M, d]``, p, f, q_points, g, T1 ``[B, 4, 4]``, normals or None) ->
-    ``(dq, q_hat, valid, weights)``.
+    ``(dq, q_hat, valid, weights)`` of the last pass.
     """
 
     def __init__(self, c: int, d: int, widths: Sequence[int], k: int, radius: float,
-                 hidden: int, backend: str = "auto", plane: tuple[int, float] | None = None):  # fmt: skip
+                 hidden: int, backend: str = "auto", plane: tuple[int, float] | None = None,
+                 passes: int = 1):  # fmt: skip
         super().__init__()
+        self.passes = int(passes)
         self.flow = FlowEmbedding(c, widths, k, radius, backend)
         width = d + self.flow.out_dim
         self.head = KabschHead(width, hidden) if plane is None else PlaneHead(width, hidden, *plane)
 
     def forward(self, tokens: Tensor, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
                 T1: Tensor, normals: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
-        e, q_hat, valid = self.flow(into_q(p, T1), f, q_points, g)
-        tok = torch.cat([tokens, e.to(tokens.dtype)], dim=-1)
-        dq, w, _, _ = fit_pose(self.head, tok, p, q_hat, valid, normals)
+        T = T1
+        for _ in range(self.passes):
+            e, q_hat, valid = self.flow(into_q(p, T), f, q_points, g)
+            tok = torch.cat([tokens, e.to(tokens.dtype)], dim=-1)
+            dq, w, T, _ = fit_pose(self.head, tok, p, q_hat, valid, normals)
         return dq, q_hat, valid, w
 
 
