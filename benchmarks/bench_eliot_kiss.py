@@ -22,6 +22,9 @@ against the better of gicp and kiss_icp on each drive (within 5 %; strictly bett
 ``merge`` mode makes the one table of several ``table`` runs' JSON files (the drives split
 over runs that share the machine; each run has every method on its drives).
 
+``cpu`` mode: the CPU ms per frame of kiss_icp and eliot_kiss (refinement off and on), all
+threads and the main thread, on each drive (:func:`cpu_rows`).
+
 ``frames`` mode replays ``eliot_kiss`` on drives and writes one row per frame (JSON lines):
 the network's and the constant-velocity prediction, the KISS-ICP result from each start,
 each result's residual against the map, which start was kept, and each one's error against
@@ -165,14 +168,47 @@ def summarise(rows: list[dict]) -> str:
 STRICT = ("43", "61")
 
 
-def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: int | None, out_dir: Path | None = None):
-    """One :func:`run_benchmark` of :data:`METHODS` on ``seqs`` (each run's results folder
-    under ``out_dir`` when given, written as soon as it finished)."""
+def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: int | None, out_dir: Path | None = None,
+          methods: tuple[str, ...] = METHODS, options: dict | None = None):  # fmt: skip
+    """One :func:`run_benchmark` of ``methods`` (a subset of :data:`METHODS`) on ``seqs``
+    (each run's results folder under ``out_dir`` when given, written as soon as it
+    finished); ``options``: eliot_kiss's settings."""
     from eliot_lo.odometry.benchmark import run_benchmark
     from eliot_lo.odometry.registry import RunFlags
 
-    return run_benchmark(root, seqs, list(METHODS), flags=RunFlags(weights=weights, threads=threads),
-                         max_frames=max_frames, progress=False, out_dir=out_dir, overwrite=True)  # fmt: skip
+    return run_benchmark(root, seqs, list(methods), method_options={"eliot_kiss": options} if options else None,
+                         flags=RunFlags(weights=weights, threads=threads), max_frames=max_frames, progress=False,
+                         out_dir=out_dir, overwrite=True)  # fmt: skip
+
+
+def cpu_rows(root: Path, seqs: list[str], weights: Path, max_frames: int | None) -> str:
+    """Per drive, the CPU ms per frame (all threads of the process, and the main thread
+    alone) of kiss_icp and of eliot_kiss without and with its refinement, after the first
+    frame: on a shared machine, where the wall time is the other jobs', a measure of the
+    work each does (with ``overlap``, the network and the refinement's preprocessing run
+    beside the main thread)."""
+    import time
+
+    from eliot_lo.io.kitti import KittiSequence
+    from eliot_lo.odometry import make_estimator
+
+    runs = (("kiss_icp", {}), ("eliot_kiss, refine off", {"weights": weights, "refine": {"enabled": False}}),
+            ("eliot_kiss", {"weights": weights}))  # fmt: skip
+    out = ["| drive | " + " | ".join(name for name, _ in runs) + " |", "|---|" + "---:|" * len(runs)]
+    for seq in seqs:
+        ds = KittiSequence(root, seq)
+        scans = [ds[k] for k in range(len(ds) if max_frames is None else min(max_frames, len(ds)))]
+        cells = []
+        for name, options in runs:
+            est = make_estimator(name.split(",")[0], **options)
+            est.register_frame(scans[0], 0.0)
+            cpu, main = time.process_time(), time.thread_time()
+            for k in range(1, len(scans)):
+                est.register_frame(scans[k], 0.1 * k)
+            n = len(scans) - 1
+            cells.append(f"{1e3 * (time.process_time() - cpu) / n:.0f} (main {1e3 * (time.thread_time() - main) / n:.0f})")
+        out.append(f"| {seq} {DRIVES.get(seq, '')} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
 
 
 def from_folders(root: Path) -> dict:
@@ -200,7 +236,7 @@ def markdown(runs: list[dict]) -> str:
     lines = [head, "|---|" + "---:|" * len(SHOWN) + "---|"]
     for run in runs:
         for s in run["sequences"]:
-            r = {m: run["per_sequence"][m][s] for m in SHOWN}
+            r = {m: run["per_sequence"].get(m, {}).get(s, {}) for m in SHOWN}  # a method not run: {}
             cells = []
             for m in SHOWN:
                 t, rr, ate = r[m].get("t_rel"), r[m].get("r_rel"), r[m].get("ate_rmse")
@@ -210,16 +246,27 @@ def markdown(runs: list[dict]) -> str:
                     cells.append("-" if ate is None else f"ATE {ate:.3f} m")
             lines.append(f"| {s} {DRIVES.get(s, '')} | " + " | ".join(cells) + f" | {_verdict(r, s)} |")
     for run in runs:
-        hz = [f"{run['summary'][m]['hz']:.1f}" for m in SHOWN]
-        lines.append(f"| Hz, drives {','.join(run['sequences'])} | " + " | ".join(hz) + " | |")
+        hz = [run["summary"].get(m, {}).get("hz", float("nan")) for m in SHOWN]
+        lines.append(f"| Hz, drives {','.join(run['sequences'])} | " + " | ".join(f"{h:.1f}" for h in hz) + " | |")
+        lines.append("| ms per frame | " + " | ".join(f"{1000.0 / h:.0f}" for h in hz) + " | |")
     return "\n".join(lines) + "\n"
+
+
+def _finite(r: dict, keys: tuple[str, ...]) -> bool:
+    return all(r[m].get(k) is not None and np.isfinite(r[m][k]) for m in ("gicp", "kiss_icp", "eliot_kiss") for k in keys)
 
 
 def _verdict(r: dict, seq: str) -> str:
     """Whether eliot_kiss is within 5 % of the better classic row (t_rel and r_rel), and on
-    :data:`STRICT` drives strictly better than both."""
-    if any(r[m][k] is None or not np.isfinite(r[m][k]) for m in ("gicp", "kiss_icp", "eliot_kiss") for k in ("t_rel", "r_rel")):
-        return "n/a"
+    :data:`STRICT` drives strictly better than both; on a drive too short for t_rel, the
+    same by the ATE."""
+    if not _finite(r, ("t_rel", "r_rel")):
+        if not _finite(r, ("ate_rmse",)):
+            return "n/a"
+        best, ate = min(r["gicp"]["ate_rmse"], r["kiss_icp"]["ate_rmse"]), r["eliot_kiss"]["ate_rmse"]
+        ok = ate < best if seq in STRICT else ate <= 1.05 * best
+        words = ("better", "NOT better") if seq in STRICT else ("ok", "MISS")
+        return f"{words[0] if ok else words[1]} (ATE {ate / best:.2f}x)"
     best_t = min(r["gicp"]["t_rel"], r["kiss_icp"]["t_rel"])
     best_r = min(r["gicp"]["r_rel"], r["kiss_icp"]["r_rel"])
     t, rr = r["eliot_kiss"]["t_rel"], r["eliot_kiss"]["r_rel"]
@@ -232,18 +279,20 @@ def _verdict(r: dict, seq: str) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("mode", choices=["simulate", "table", "frames", "merge"])
+    ap.add_argument("mode", choices=["simulate", "table", "frames", "merge", "cpu"])
     ap.add_argument("--data", type=Path, required=True, help="KITTI-layout root of the drives")
     ap.add_argument("--sequences", default=",".join(DRIVES))
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--threads", type=int, default=1, help="torch and ray-casting threads")
     ap.add_argument("--weights", type=Path, default=None, help="ELiOT weights (default: the shipped ones)")
-    ap.add_argument("--options", default="{}", help="frames mode: eliot_kiss settings as JSON")
+    ap.add_argument("--options", default="{}", help="frames and table mode: eliot_kiss settings as JSON")
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help="table mode: the methods to run (the table shows '-' for the others)")
     ap.add_argument("--max-frames", type=int, default=None, help="the first N frames of each drive")
     ap.add_argument("--out", type=Path, default=None, help="frames mode: the rows as JSON lines")
     ap.add_argument("--json", type=Path, default=None, help="table mode: everything as JSON")
     ap.add_argument("--results", type=Path, default=None, help="table mode: every run's results folder, METHOD/SEQ")
-    ap.add_argument("--markdown", type=Path, default=None, help="table / merge mode: the table")
+    ap.add_argument("--markdown", type=Path, default=None, help="table / merge / cpu mode: the table")
     ap.add_argument("--merge", default="", help="merge mode: the JSON files (or --results folders) of table runs, comma-separated")
     args = ap.parse_args()
 
@@ -261,6 +310,13 @@ def main() -> None:
 
     torch.set_num_threads(args.threads)
     weights = args.weights or shipped_weights()
+    cmd = "python3 benchmarks/bench_eliot_kiss.py " + " ".join(sys.argv[1:])
+    if args.mode == "cpu":
+        md = cpu_rows(args.data, seqs, weights, args.max_frames)
+        print(md)
+        if args.markdown is not None:
+            args.markdown.write_text(f"Command: `{cmd}`\n\nCPU ms per frame, all threads (main thread).\n\n{md}")
+        return
     if args.mode == "frames":
         rows = []
         for seq in seqs:
@@ -270,13 +326,16 @@ def main() -> None:
             args.out.write_text("".join(json.dumps(r) + "\n" for r in rows))
         print(summarise(rows))
         return
-    cmd = "python3 benchmarks/bench_eliot_kiss.py " + " ".join(sys.argv[1:])
     if args.mode == "merge":
         runs = [from_folders(Path(f)) if Path(f).is_dir() else json.loads(Path(f).read_text())
                 for f in args.merge.split(",")]  # fmt: skip
         md = markdown(runs)
     else:
-        report = table(args.data, seqs, weights, args.threads, args.max_frames, args.results)
+        methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+        if unknown := set(methods) - set(METHODS):
+            ap.error(f"--methods: not a method of the table: {', '.join(sorted(unknown))}")
+        report = table(args.data, seqs, weights, args.threads, args.max_frames, args.results,
+                       methods, json.loads(args.options))  # fmt: skip
         md = markdown([report.to_dict()])
         if args.json is not None:
             report.save_json(args.json)

@@ -1,5 +1,6 @@
 """eliot_kiss: KISS-ICP whose registration starts from ELiOT's motion where the
-constant-velocity prediction disagrees; its start rule, input contract and settings."""
+constant-velocity prediction disagrees, refined by GICP against a map; its start rule, the
+refinement, input contract and settings."""
 
 from __future__ import annotations
 
@@ -80,16 +81,19 @@ def test_the_constant_velocity_start_is_kept_where_the_network_is_wrong(drive, w
         assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
 
 
+OFF = {"refine": {"enabled": False}}
+
+
 def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
     """A constant-velocity drive and a network that agrees: one start, KISS-ICP's own poses;
-    start='constant_velocity' is KISS-ICP on every frame (to rounding: KISS-ICP's TBB
-    reduction need not sum in the same order from run to run)."""
+    start='constant_velocity' without the refinement is KISS-ICP on every frame (to
+    rounding: KISS-ICP's TBB reduction need not sum in the same order from run to run)."""
     poses, scans = drive
     frames = list(range(6))
     kiss = _run(make_estimator("kiss_icp"), scans, frames)
-    cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity"), scans, frames)
+    cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **OFF), scans, frames)
     np.testing.assert_allclose(np.stack(cv), np.stack(kiss), rtol=0, atol=1e-9)
-    est = make_estimator("eliot_kiss", weights=weights)
+    est = make_estimator("eliot_kiss", weights=weights, **OFF)
     _network_says(est, kiss, frames)  # the network predicts KISS-ICP's motions
     starts = []
     for k in frames:
@@ -97,6 +101,38 @@ def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
         starts.append(est.last_result["start"])
     assert starts[2:] == ["agree"] * 4, starts
     assert est.last_result.get("R_net") is None  # a single registration
+
+
+def test_the_refinement_lowers_the_rotation_error_of_kiss_icp(weights):
+    """On a turning drive (1.7 deg a frame), GICP against the refinement's map lowers
+    KISS-ICP's rotation error (0.012 deg at most here) on every frame after the first, by
+    more than half, and keeps the translation within 1 cm; each result says it was refined."""
+    poses, scans = street_drive(8, yaw=0.03)
+    frames = list(range(len(scans)))
+    errors = {}
+    for name, options in (("off", OFF), ("on", {})):
+        est = make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **options)
+        refined = []
+        for k in frames:
+            est.register_frame(scans[k], 0.1 * k)
+            refined.append(est.last_result.get("refine", {}).get("refined"))
+        errors[name] = np.array([pose_error(T, poses[k]) for T, k in zip(est.poses, frames)])[1:]
+    assert refined == [False] + [True] * (len(frames) - 1), refined
+    assert np.all(errors["on"][:, 1] < 0.5 * errors["off"][:, 1]), errors
+    assert errors["on"][:, 0].max() < 0.01, errors
+
+
+def test_a_refused_refinement_keeps_kiss_icp_s_pose(weights):
+    """A refinement that moves the pose farther than max_correction is refused on every
+    frame: the poses are those without the refinement."""
+    poses, scans = street_drive(5, yaw=0.03)
+    frames = list(range(len(scans)))
+    off = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **OFF), scans, frames)
+    est = make_estimator("eliot_kiss", weights=weights, start="constant_velocity", refine={"max_correction": 1e-9})
+    refused = _run(est, scans, frames)
+    np.testing.assert_allclose(np.stack(refused), np.stack(off), rtol=0, atol=1e-9)
+    info = est.last_result["refine"]
+    assert info["refined"] is False and info["correction"][0] > 1e-9
 
 
 def test_batched_equals_sequential(drive, weights):
@@ -176,8 +212,10 @@ def test_config_round_trip(tmp_path, weights):
     c = est.config()
     assert c["method"] == "eliot_kiss" and c["kiss"]["voxel_size"] == 0.5 and c["start"] == "network"
     assert c["agree_translation"] == 0.1 and c["switch_margin"] == 0.1 and c["num_points_resolved"] == 2048
+    assert c["refine"]["enabled"] is True and c["refine"]["downsampling_resolution"] == 0.25
     for bad, field in [({"switch_margin": 1.0}, "switch_margin"), ({"kiss": {"voxels": 1}}, "voxels"),
-                       ({"start": "both"}, "start"), ({"agree_rotation": -1}, "agree_rotation")]:  # fmt: skip
+                       ({"start": "both"}, "start"), ({"agree_rotation": -1}, "agree_rotation"),
+                       ({"refine": {"voxel_resolution": 0}}, "voxel_resolution"), ({"refine": {"icp": 1}}, "icp")]:  # fmt: skip
         with pytest.raises(EliotError, match=field):
             make_estimator("eliot_kiss", weights=weights, **bad)
 
@@ -187,7 +225,7 @@ def test_every_command_gives_both_parts_their_threads(tmp_path):
 
     weights = tiny_weights(tmp_path / "tiny.safetensors")
     _, cfg = resolve("eliot_kiss", None, RunFlags(weights=weights, threads=2))
-    assert cfg.num_threads == 2 and cfg.kiss.max_num_threads == 2
+    assert cfg.num_threads == 2 and cfg.kiss.max_num_threads == 2 and cfg.refine.num_threads == 2
     (tmp_path / "k.yaml").write_text("kiss: {max_num_threads: 1}\n")
     _, kept = resolve("eliot_kiss", tmp_path / "k.yaml", RunFlags(weights=weights))
     assert kept.kiss.max_num_threads == 1  # without the flag the file's count stays

@@ -73,6 +73,7 @@ __all__ = [
     "KissICPEstimator",
     "Open3dBackend",
     "PairRegistration",
+    "RegistrationSettings",
     "SmallGicpBackend",
     "crop_range",
     "kiss_icp_config",
@@ -83,21 +84,31 @@ __all__ = [
 Registration = Literal["ICP", "PLANE_ICP", "GICP"]
 
 
-class ClassicConfig(BaseModel):
-    """Settings of the frame-to-frame ICP / GICP baselines."""
+class RegistrationSettings(BaseModel):
+    """The scan preparation and convergence settings of a small_gicp-style registration:
+    those of :class:`ClassicConfig` and of eliot_kiss's GICP refinement
+    (:class:`~eliot_lo.odometry.kiss_prior.RefineConfig`)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    registration: Registration = "GICP"
-    backend: Literal["small_gicp", "open3d"] = "small_gicp"
-    reuse_target: bool = Field(True, description="small_gicp: reuse the previous scan's preprocessed cloud and KdTree")
     downsampling_resolution: float = Field(0.25, gt=0, description="voxel size (m)")
-    max_correspondence_distance: float = Field(1.0, gt=0, description="m")
     num_neighbors: int = Field(20, ge=5, description="neighbours for normals / covariances")
     max_iterations: int = Field(30, ge=1)
     rotation_epsilon: float = Field(0.1 * np.pi / 180.0, gt=0, description="rad, convergence")
     translation_epsilon: float = Field(1e-3, gt=0, description="m, convergence")
     num_threads: int = Field(1, ge=1, description="backend threads (eliot odometry --threads)")
+    min_inliers: int = Field(
+        10, ge=0, description="fewer inlier correspondences: the registration failed, the guess is kept"
+    )
+
+
+class ClassicConfig(RegistrationSettings):
+    """Settings of the frame-to-frame ICP / GICP baselines."""
+
+    registration: Registration = "GICP"
+    backend: Literal["small_gicp", "open3d"] = "small_gicp"
+    reuse_target: bool = Field(True, description="small_gicp: reuse the previous scan's preprocessed cloud and KdTree")
+    max_correspondence_distance: float = Field(1.0, gt=0, description="m")
     min_range: float = Field(0.0, ge=0, description="m; closer points are dropped")
     max_range: float | None = Field(None, gt=0, description="m; farther points are dropped (None: keep)")
     initial_guess: Literal["constant_velocity", "identity"] = "constant_velocity"
@@ -108,9 +119,6 @@ class ClassicConfig(BaseModel):
     )
     min_voxels: int = Field(
         100, ge=1, description="fewer points after voxel downsampling: the scan is refused (too small to register)"
-    )
-    min_inliers: int = Field(
-        10, ge=0, description="fewer inlier correspondences: the registration failed, the guess is kept"
     )
     max_correction: float | None = Field(
         5.0, gt=0, description=(

@@ -30,16 +30,36 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    scan's correspondence distance, 3 sigma). The network's is kept unless the
    constant-velocity result's residual is lower by more than ``switch_margin``.
 
-The adaptive threshold is then updated with the deviation of the kept result from the start
-it came from. That is where the network's value lies for KISS-ICP: with constant velocity
+4. ``refine`` (:class:`RefineConfig`, on by default). The kept result is the start of a
+   GICP registration (Segal et al., RSS 2009; small_gicp's voxelized GICP, Koide et al.,
+   ICRA 2021) of the scan against the refinement's own map: a ``small_gicp.GaussianVoxelMap``
+   of the scans registered so far, each downsampled to ``downsampling_resolution`` with a
+   covariance per point from its ``num_neighbors`` nearest neighbours, inserted at its
+   refined pose, one Gaussian per ``voxel_resolution`` voxel, voxels no scan touched for
+   ``lru_horizon`` scans dropped. The refined pose is the scan's pose, and the one KISS-ICP's
+   threshold, map and motion model are updated with (below). A refinement with fewer than
+   ``min_inliers`` correspondences, not a rigid transform, or farther than
+   ``max_correction`` from KISS-ICP's result is refused: KISS-ICP's result is kept
+   (``last_result["refine"]`` says what happened). Why: KISS-ICP registers a subsample of
+   1.5 voxels (1.5 m at its default 100 m range), point to point; GICP's plane-to-plane
+   terms on a scan four times finer fix the rotation that leaves undetermined, and a map,
+   unlike the previous scan alone, holds the drift down (GICP scan to previous scan
+   converges to the ``gicp`` method's trajectory from any start near it: ``eliot_gicp``'s
+   figures are ``gicp``'s).
+
+The adaptive threshold is then updated with the deviation of the kept (refined) result from
+the start it came from. That is where the network's value lies for KISS-ICP: with constant velocity
 alone, every miss (a dropped scan, a stop) widens the threshold and the kernel of all later
 registrations, which makes them less precise; a start that was right does not.
-``start: constant_velocity`` leaves the network out (KISS-ICP, for comparisons);
-``start: network`` always registers from the network's prediction alone.
+``start: constant_velocity`` leaves the network out (with ``refine.enabled`` false:
+KISS-ICP, for comparisons); ``start: network`` always registers from the network's
+prediction alone.
 
 The settings' values and the per-frame evidence behind them come from
 ``benchmarks/bench_eliot_kiss.py`` (its ``frames`` mode registers both starts on every
-frame and writes predictions, results, residuals and ground-truth errors).
+frame and writes predictions, results, residuals and ground-truth errors); the
+refinement's, from its ``table`` mode with ``--options``
+(``benchmarks/results/2026-12-18-cpu2/eliot_kiss_refine.md``).
 
 Input contract: what ``kiss_icp`` refuses (:func:`~eliot_lo.odometry.base.as_scan`, at
 least 10 points) and what ``eliot`` refuses (a scan its range crop empties), with the same
@@ -54,17 +74,37 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from eliot_lo.core.geometry import inverse, rotation_angle, transform_points
+from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, rotation_angle, transform_points
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator
-from eliot_lo.odometry.classic import KissICPConfig, kiss_icp_config, kiss_icp_frame, require_kiss_icp
+from eliot_lo.odometry.classic import (
+    KissICPConfig,
+    RegistrationSettings,
+    kiss_icp_config,
+    kiss_icp_frame,
+    require_kiss_icp,
+)
 from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, ReadsIntensity
 
-__all__ = ["EliotKissConfig", "EliotKissEstimator", "SAME_MINIMUM"]
+__all__ = ["EliotKissConfig", "EliotKissEstimator", "RefineConfig", "SAME_MINIMUM"]
 
 #: two registration results closer than this (m, deg) are one minimum: they differ only
 #: by where the iterations stopped
 SAME_MINIMUM = (0.05, 0.5)
+
+
+class RefineConfig(RegistrationSettings):
+    """Settings of the GICP refinement of each KISS-ICP result (rule step 4 of the module
+    docstring): the scan's downsampling, covariances and convergence
+    (:class:`~eliot_lo.odometry.classic.RegistrationSettings`, ``gicp``'s defaults), and the
+    refinement's map."""
+
+    enabled: bool = Field(True, description="refine each KISS-ICP result by GICP against the refinement's map")
+    voxel_resolution: float = Field(1.0, gt=0, description="m; the map's voxels, one Gaussian each")
+    lru_horizon: int = Field(100, ge=1, description="scans; a map voxel no scan touched for this many is dropped")
+    max_correction: float = Field(
+        1.0, gt=0, description="m; a refined pose farther than this from KISS-ICP's result: refused, KISS-ICP's kept"
+    )
 
 
 class EliotKissConfig(EliotConfig):
@@ -85,10 +125,12 @@ class EliotKissConfig(EliotConfig):
         description="where the two starts reach different minima, the constant-velocity result "
         "replaces the network's only when its residual is lower by more than this fraction",
     )
+    refine: RefineConfig = Field(default_factory=RefineConfig)
     overlap: bool = Field(
         True,
-        description="run the network on a second thread while KISS-ICP registers from the "
-        "constant-velocity start (the same poses either way; faster where a second core is free)",
+        description="run the network, and the refinement's preprocessing of the scan, on worker threads "
+        "while KISS-ICP registers from the constant-velocity start (the same poses either way; faster "
+        "where a second core is free)",
     )
 
 
@@ -125,7 +167,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._kiss = self._build()
         self._T_world_ref: np.ndarray | None = None
         self.last_result: dict[str, Any] = {}
-        self._worker = None  # the network's thread (overlap)
+        self._refine_map = None  # the refinement's small_gicp.GaussianVoxelMap (after the first scan)
+        self._worker = None  # the worker threads (overlap)
         self._pending = None  # its last call
 
     def _build(self):
@@ -148,19 +191,29 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         its constant-velocity registration), else here."""
         inputs = [p for _, p in prepared]
         if self.cfg.overlap:
-            if self._worker is None:
-                from concurrent.futures import ThreadPoolExecutor
-
-                self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="eliot_kiss-network")
-            motions = self._pending = self._worker.submit(self.net.motions, inputs)
+            motions = self._pending = self._pool().submit(self.net.motions, inputs)
         else:
             motions = self.net.motions(inputs)
         return [(scan, motions, i) for i, (scan, _) in enumerate(prepared)]
+
+    def _pool(self):
+        """The worker threads of ``overlap``: the network's call, and the refinement's
+        preprocessing of the scan (small_gicp releases the GIL) while KISS-ICP registers."""
+        if self._worker is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._worker = ThreadPoolExecutor(max_workers=2, thread_name_prefix="eliot_kiss-worker")
+        return self._worker
 
     def _register(self, item, timestamp, T_world_pred):
         scan, motions, i = item
         kiss = self._kiss
         frame = kiss.preprocessor.preprocess(kiss_icp_frame(self.cfg.kiss, scan), np.zeros(0), kiss.last_delta)
+        refining = self.cfg.refine.enabled
+        if refining and self.cfg.overlap:
+            cloud = self._pool().submit(self._refine_cloud, frame)
+        elif refining:
+            cloud = self._refine_cloud(frame)
         source, frame_downsample = kiss.voxelize(frame)
         sigma = float(kiss.adaptive_threshold.get_threshold())
         T_cv = kiss.last_pose @ kiss.last_delta  # KISS-ICP's prediction (= T_world_pred)
@@ -169,6 +222,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         T_ref_k = (motions.result() if hasattr(motions, "result") else motions)[i]
         T_net = None if T_ref_k is None or self._T_world_ref is None else self._T_world_ref @ T_ref_k
         T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
+        if refining:
+            T_new, info["refine"] = self.refine(cloud.result() if hasattr(cloud, "result") else cloud, T_new)
         # the update step of KissICP.register_frame, its own arithmetic (np.linalg.inv)
         kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_start) @ T_new)
         kiss.local_map.update(frame_downsample, T_new)
@@ -189,6 +244,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._kiss = self._build()
         self.net.reset()
         self._T_world_ref = None
+        self._refine_map = None
         self.last_result = {}
 
     def config(self) -> dict[str, Any]:
@@ -196,7 +252,57 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         out["kiss"] = self.cfg.kiss.model_dump()
         for key in ("start", "agree_translation", "agree_rotation", "switch_margin", "overlap"):
             out[key] = getattr(self.cfg, key)
+        out["refine"] = self.cfg.refine.model_dump()
         return out
+
+    # ------------------------------------------------------------------ the refinement
+
+    def _refine_cloud(self, frame: np.ndarray):
+        """The scan KISS-ICP registers (``(N, 3)``, its preprocessor's output) as the
+        refinement registers it: a ``small_gicp.PointCloud`` downsampled, with covariances."""
+        import small_gicp
+
+        c = self.cfg.refine
+        cloud, _ = small_gicp.preprocess_points(
+            np.ascontiguousarray(frame, dtype=np.float64), downsampling_resolution=c.downsampling_resolution,
+            num_neighbors=c.num_neighbors, num_threads=c.num_threads,
+        )  # fmt: skip
+        return cloud
+
+    def refine(self, cloud, T_kiss: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """Rule step 4 for a scan prepared by :meth:`_refine_cloud` and KISS-ICP's result
+        ``T_kiss`` (``T_world_k``) -> ``(T_world_k, info)``; the scan is inserted into the
+        refinement's map at the pose returned. ``info``: ``refined`` (whether the GICP result
+        was kept), ``correction`` (m, deg from ``T_kiss``; None where the result was not
+        rigid or had too few inliers), ``iterations``, ``num_inliers``, ``points``; the first
+        scan (an empty map) and a scan with fewer than ``num_neighbors`` points after the
+        downsampling (no covariances to register: not inserted) keep ``T_kiss``."""
+        import small_gicp
+
+        c = self.cfg.refine
+        if cloud.size() < c.num_neighbors:
+            return T_kiss, {"refined": False, "points": int(cloud.size())}
+        if self._refine_map is None:
+            self._refine_map = small_gicp.GaussianVoxelMap(c.voxel_resolution)
+            self._refine_map.set_lru(horizon=c.lru_horizon)
+            self._refine_map.insert(cloud, T_kiss)
+            return T_kiss, {"refined": False, "points": int(cloud.size())}
+        res = small_gicp.align(
+            self._refine_map, cloud, init_T_target_source=T_kiss, num_threads=c.num_threads,
+            max_iterations=c.max_iterations, rotation_epsilon=c.rotation_epsilon,
+            translation_epsilon=c.translation_epsilon,
+        )  # fmt: skip
+        T = np.array(res.T_target_source, dtype=np.float64)
+        info = {"points": int(cloud.size()), "iterations": int(res.iterations), "num_inliers": int(res.num_inliers)}
+        ok = res.num_inliers >= c.min_inliers and is_se3(T, atol=1e-4)
+        info["correction"] = _apart(T_kiss, T) if ok else None
+        info["refined"] = ok and info["correction"][0] <= c.max_correction
+        if info["refined"]:
+            T[:3, :3] = orthonormalize(T[:3, :3])
+        else:
+            T = T_kiss
+        self._refine_map.insert(cloud, T)
+        return T, info
 
     # ------------------------------------------------------------------ the rule
 

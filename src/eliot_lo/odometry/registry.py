@@ -9,7 +9,7 @@ method                what it is (options: the fields of its config class)
 ``gicp``              GICP, frame to frame (:class:`~eliot_lo.odometry.classic.ClassicConfig`)
 ``kiss_icp``          KISS-ICP (:class:`~eliot_lo.odometry.classic.KissICPConfig`)
 ``eliot_gicp``        ELiOT's motion as the initial guess of GICP (:class:`~eliot_lo.odometry.learned.EliotGicpConfig`)
-``eliot_kiss``        ELiOT's motion as the prediction of KISS-ICP (:class:`~eliot_lo.odometry.kiss_prior.EliotKissConfig`)
+``eliot_kiss``        ELiOT's motion as the prediction of KISS-ICP, refined by GICP (:class:`~eliot_lo.odometry.kiss_prior.EliotKissConfig`)
 ====================  ====================================================================
 
 :data:`METHOD_TABLE` (``{name: Method(config class, factory, learned, thread fields)}``, as
@@ -115,7 +115,9 @@ METHOD_TABLE: dict[str, Method] = {
     "gicp": Method(ClassicConfig, _frame_to_frame("gicp", "GICP"), False),
     "kiss_icp": Method(KissICPConfig, KissICPEstimator, False, ("max_num_threads",)),
     "eliot_gicp": Method(EliotGicpConfig, EliotGicpEstimator, True, ("num_threads", "gicp.num_threads")),
-    "eliot_kiss": Method(EliotKissConfig, EliotKissEstimator, True, ("num_threads", "kiss.max_num_threads")),
+    "eliot_kiss": Method(
+        EliotKissConfig, EliotKissEstimator, True, ("num_threads", "kiss.max_num_threads", "refine.num_threads")
+    ),
 }
 METHODS = tuple(METHOD_TABLE)
 #: methods that need ``weights=``
