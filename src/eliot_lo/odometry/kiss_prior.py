@@ -11,15 +11,17 @@ low scan rate. ELiOT predicts ``T_{k-1}_k`` from the two scans alone (no motion 
 package's classes (``KissICP``: preprocessor, voxelization, ``VoxelHashMap``, adaptive
 threshold, ``Registration``; with ``deskew`` the estimator base deskews each scan before
 the network and KISS-ICP see it, :meth:`~eliot_lo.odometry.base.Estimator.deskew_scan`), and
-chooses the start of each scan's registration by the rule below. Where it keeps the
-constant-velocity start, every step is the ``kiss_icp`` method's.
+chooses the start of each scan's registration by the rule below, then refines the result.
+Where it keeps the constant-velocity start, every step up to the refinement is the
+``kiss_icp`` method's.
 
 The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says which case):
 
 1. ``agree``. The network's prediction ``T_net = T_world_ref @ T_ref_k`` (``ref``: the last
    registered scan) and the constant-velocity one ``T_cv`` differ by ``inv(T_cv) @ T_net``.
    Within ``agree_translation`` (m) and ``agree_rotation`` (deg): one registration, from
-   ``T_cv``: KISS-ICP itself (the ``kiss_icp`` method's poses, to rounding).
+   ``T_cv``: KISS-ICP itself (without the refinement, the ``kiss_icp`` method's poses, to
+   rounding).
 2. Otherwise both starts are registered against the same map, threshold and kernel.
    ``both`` / ``both_network``: results within :data:`SAME_MINIMUM` of each other are one
    minimum; the result kept is the one from the start that was closer to it, in KISS-ICP's
@@ -29,7 +31,6 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    points of ``min(d, tau)^2``, ``d`` the distance to the nearest map point, ``tau`` this
    scan's correspondence distance, 3 sigma). The network's is kept unless the
    constant-velocity result's residual is lower by more than ``switch_margin``.
-
 4. ``refine`` (:class:`RefineConfig`, on by default). The kept result is the start of a
    GICP registration (Segal et al., RSS 2009; small_gicp's voxelized GICP, Koide et al.,
    ICRA 2021) of the scan against the refinement's own map: a ``small_gicp.GaussianVoxelMap``
@@ -40,17 +41,18 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    threshold, map and motion model are updated with (below). A refinement with fewer than
    ``min_inliers`` correspondences, not a rigid transform, or farther than
    ``max_correction`` from KISS-ICP's result is refused: KISS-ICP's result is kept
-   (``last_result["refine"]`` says what happened). Why: KISS-ICP registers a subsample of
-   1.5 voxels (1.5 m at its default 100 m range), point to point; GICP's plane-to-plane
-   terms on a scan four times finer fix the rotation that leaves undetermined, and a map,
-   unlike the previous scan alone, holds the drift down (GICP scan to previous scan
-   converges to the ``gicp`` method's trajectory from any start near it: ``eliot_gicp``'s
-   figures are ``gicp``'s).
+   (``last_result["refine"]`` says what happened). Why: KISS-ICP registers the scan
+   subsampled at 1.5 voxel sizes (1.5 m at its default 100 m range), point to point;
+   GICP's plane-to-plane terms on a scan six times finer pin down the rotation that so
+   sparse a point-to-point fit leaves loose, and a map, unlike the previous scan alone,
+   holds the drift down (GICP scan to previous scan converges to the ``gicp`` method's
+   trajectory from any start near it: ``eliot_gicp``'s figures are ``gicp``'s).
 
-The adaptive threshold is then updated with the deviation of the kept (refined) result from
-the start it came from. That is where the network's value lies for KISS-ICP: with constant velocity
-alone, every miss (a dropped scan, a stop) widens the threshold and the kernel of all later
-registrations, which makes them less precise; a start that was right does not.
+The adaptive threshold is then updated with the deviation of the kept (refined) result
+from the start it came from. That is where the network's value lies for KISS-ICP: with
+constant velocity alone, every miss (a dropped scan, a stop) widens the threshold and the
+kernel of all later registrations, which makes them less precise; a start that was right
+does not.
 ``start: constant_velocity`` leaves the network out (with ``refine.enabled`` false:
 KISS-ICP, for comparisons); ``start: network`` always registers from the network's
 prediction alone.
