@@ -90,7 +90,6 @@ def evaluate(
     import json
 
     from eliot_lo.core.metrics import kitti_evaluate
-    from eliot_lo.errors import EliotError
     from eliot_lo.io.paths import check_output_dir, check_output_file
     from eliot_lo.io.atomic import Staging, atomic_write_text
     from eliot_lo.io.kitti import read_calib

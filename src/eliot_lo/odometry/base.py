@@ -291,11 +291,16 @@ class Estimator(abc.ABC):
 
         if point_times is not None:
             return np.asarray(point_times, dtype=np.float64).reshape(-1)
-        sweep = self._sweep
+        return azimuth_times(scan) * (self._narrowed_sweep(timestamp) or KITTI_FRAME_PERIOD)
+
+    def _narrowed_sweep(self, timestamp: float | None) -> float | None:
+        """The shortest interval between the timestamps so far, the step from the last one
+        to ``timestamp`` included (None while there is none)."""
         last = self._timestamps[-1] if self._timestamps else None
-        if timestamp is not None and last is not None and timestamp > last:
-            sweep = float(timestamp) - last if sweep is None else min(sweep, float(timestamp) - last)
-        return azimuth_times(scan) * (sweep or KITTI_FRAME_PERIOD)
+        if timestamp is None or last is None or not timestamp > last:
+            return self._sweep
+        step = float(timestamp) - last
+        return step if self._sweep is None else min(self._sweep, step)
 
     def skip_frame(self, timestamp: float | None = None) -> np.ndarray:
         """Account for a frame that could not be read: its pose is the constant-velocity
@@ -408,10 +413,7 @@ class Estimator(abc.ABC):
         """Hook called when a frame is skipped (default: nothing, keep the reference)."""
 
     def _append(self, T: np.ndarray, timestamp: float | None, *, skipped: bool) -> None:
-        last = self._timestamps[-1] if self._timestamps else None
-        if timestamp is not None and last is not None and timestamp > last:
-            step = float(timestamp) - last
-            self._sweep = step if self._sweep is None else min(self._sweep, step)
+        self._sweep = self._narrowed_sweep(timestamp)
         self._poses.append(np.asarray(T, dtype=np.float64).copy())
         self._timestamps.append(None if timestamp is None else float(timestamp))
         self._skipped.append(skipped)

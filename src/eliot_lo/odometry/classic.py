@@ -63,7 +63,7 @@ from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, range_mask, 
 from eliot_lo.core.metrics import KITTI_FRAME_PERIOD
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator, FrameToFrameEstimator
-from eliot_lo.odometry.deskew import DESKEW_HELP, azimuth_times, deskew_at_rate, motion_rate, se3_exp, se3_log
+from eliot_lo.odometry.deskew import DESKEW_HELP, deskew_at_rate, motion_rate, se3_exp, se3_log
 
 __all__ = [
     "BACKENDS",
@@ -76,8 +76,10 @@ __all__ = [
     "RegistrationSettings",
     "SmallGicpBackend",
     "crop_range",
+    "kiss_icp_align",
     "kiss_icp_config",
     "kiss_icp_frame",
+    "kiss_icp_update",
     "require_kiss_icp",
 ]
 
@@ -565,6 +567,29 @@ def kiss_icp_frame(c: KissICPConfig, points: np.ndarray) -> np.ndarray:
     return xyz
 
 
+def kiss_icp_align(kiss, source: np.ndarray, T_start: np.ndarray, sigma: float) -> np.ndarray:
+    """``KissICP``'s registration of ``source`` (voxelized scan) against its local map from
+    ``T_start`` with threshold ``sigma`` (correspondences within 3 sigma, kernel sigma), as
+    ``KissICP.register_frame`` calls it -> ``T_world_scan`` (4, 4) float64."""
+    return np.asarray(
+        kiss.registration.align_points_to_map(
+            points=source, voxel_map=kiss.local_map, initial_guess=T_start,
+            max_correspondance_distance=3.0 * sigma, kernel=sigma,
+        ),
+        dtype=np.float64,
+    )
+
+
+def kiss_icp_update(kiss, frame_downsample: np.ndarray, T_start: np.ndarray, T_new: np.ndarray) -> None:
+    """The update step of ``KissICP.register_frame`` after a scan registered from ``T_start``
+    to ``T_new``: the adaptive threshold, the local map, the motion model (its own
+    arithmetic, ``np.linalg.inv``)."""
+    kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_start) @ T_new)
+    kiss.local_map.update(frame_downsample, T_new)
+    kiss.last_delta = np.linalg.inv(kiss.last_pose) @ T_new
+    kiss.last_pose = T_new
+
+
 class KissICPEstimator(Estimator):
     """KISS-ICP (frame-to-local-map point-to-point ICP, adaptive threshold) via ``kiss-icp``.
 
@@ -634,23 +659,13 @@ class KissICPEstimator(Estimator):
                 kiss.local_map.clear()
                 kiss.local_map.update(kiss.voxelize(first)[1], np.eye(4))
             source, frame_downsample = kiss.voxelize(kiss.preprocessor.preprocess(xyz, times, delta))
-            T_new = np.asarray(
-                kiss.registration.align_points_to_map(
-                    points=source, voxel_map=kiss.local_map, initial_guess=T_new,
-                    max_correspondance_distance=3.0 * sigma, kernel=sigma,
-                ),
-                dtype=np.float64,
-            )
+            T_new = kiss_icp_align(kiss, source, T_new, sigma)
         if not self._poses:
             self._first_scan = (xyz, times, s_ref)
         elif self._first_scan is not None:  # the world: the first scan's timestamp frame
             self._T_ref0_end0 = inverse(se3_exp((self._first_scan[2] - 1.0) * se3_log(delta)))
             self._first_scan = None
-        # the update step of KissICP.register_frame
-        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_guess) @ T_new)
-        kiss.local_map.update(frame_downsample, T_new)
-        kiss.last_delta = np.linalg.inv(kiss.last_pose) @ T_new
-        kiss.last_pose = T_new
+        kiss_icp_update(kiss, frame_downsample, T_guess, T_new)
         self._end_ref = se3_exp((s_ref - 1.0) * se3_log(delta))
         return self._T_ref0_end0 @ T_new @ self._end_ref
 

@@ -77,16 +77,17 @@ import numpy as np
 from pydantic import Field
 
 from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, rotation_angle, transform_points
-from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import Estimator
 from eliot_lo.odometry.classic import (
     KissICPConfig,
     RegistrationSettings,
+    kiss_icp_align,
     kiss_icp_config,
     kiss_icp_frame,
+    kiss_icp_update,
     require_kiss_icp,
 )
-from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, ReadsIntensity
+from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, ReadsIntensity, own_deskew
 
 __all__ = ["EliotKissConfig", "EliotKissEstimator", "RefineConfig", "SAME_MINIMUM"]
 
@@ -161,10 +162,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         super().__init__()
         require_kiss_icp(self.name)
         self.cfg = cfg
-        if cfg.kiss.deskew:
-            raise EliotError("eliot_kiss: set the method's own deskew, not kiss.deskew (the estimator deskews the "
-                             "scans before both the network and KISS-ICP see them)")
-        self.deskew = cfg.deskew
+        self.deskew = own_deskew(self.name, cfg.deskew, "kiss", cfg.kiss.deskew, "KISS-ICP")
         self.net = EliotPredictor(cfg)  # weights refused here, before the first frame
         self._kiss = self._build()
         self._T_world_ref: np.ndarray | None = None
@@ -226,11 +224,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
         if refining:
             T_new, info["refine"] = self.refine(cloud.result() if hasattr(cloud, "result") else cloud, T_new)
-        # the update step of KissICP.register_frame, its own arithmetic (np.linalg.inv)
-        kiss.adaptive_threshold.update_model_deviation(np.linalg.inv(T_start) @ T_new)
-        kiss.local_map.update(frame_downsample, T_new)
-        kiss.last_delta = np.linalg.inv(kiss.last_pose) @ T_new
-        kiss.last_pose = T_new
+        kiss_icp_update(kiss, frame_downsample, T_start, T_new)
         self._T_world_ref = T_new.copy()
         self.last_result = dict(info, sigma=sigma, T_cv=T_cv, T_net=T_net)
         return T_new
@@ -309,14 +303,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
     # ------------------------------------------------------------------ the rule
 
     def _align(self, source: np.ndarray, T_start: np.ndarray, sigma: float) -> np.ndarray:
-        kiss = self._kiss
-        return np.asarray(
-            kiss.registration.align_points_to_map(
-                points=source, voxel_map=kiss.local_map, initial_guess=T_start,
-                max_correspondance_distance=3.0 * sigma, kernel=sigma,
-            ),
-            dtype=np.float64,
-        )
+        return kiss_icp_align(self._kiss, source, T_start, sigma)
 
     def _choose(self, source, sigma, T_cv, R_cv, T_net) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         """``(T_world_k, the start it came from, info)`` by the rule of the module docstring;

@@ -71,6 +71,7 @@ __all__ = [
     "EliotGicpEstimator",
     "EliotPredictor",
     "ReadsIntensity",
+    "own_deskew",
     "SHIPPED_WEIGHTS",
     "auto_intensity_scale",
     "shipped_weights",
@@ -266,6 +267,16 @@ class EliotPredictor:
         return out
 
 
+def own_deskew(method: str, deskew: bool, inner: str, inner_deskew: bool, inner_name: str) -> bool:
+    """A learned method's ``deskew`` setting, after refusing the deskew of the registration
+    inside it (section ``inner``): the estimator deskews each scan before both the network
+    and the registration see it."""
+    if inner_deskew:
+        raise EliotError(f"{method}: set the method's own deskew, not {inner}.deskew (the estimator deskews the "
+                         f"scans before both the network and {inner_name} see them)")
+    return deskew
+
+
 class ReadsIntensity:
     """For estimators whose network is ``self.net`` (an :class:`EliotPredictor`): the
     dataset's intensity scale goes to it (:meth:`Estimator.expect_intensity_scale`)."""
@@ -346,10 +357,7 @@ class EliotGicpEstimator(ReadsIntensity, FrameToFrameEstimator):
     def __init__(self, cfg: EliotGicpConfig):
         super().__init__()
         self.cfg = cfg
-        if cfg.gicp.deskew:
-            raise EliotError("eliot_gicp: set the method's own deskew, not gicp.deskew (the estimator deskews the "
-                             "scans before both the network and GICP see them)")
-        self.deskew = cfg.deskew
+        self.deskew = own_deskew(self.name, cfg.deskew, "gicp", cfg.gicp.deskew, "GICP")
         self.net = EliotPredictor(cfg)
         self.reg = PairRegistration(cfg.gicp)
         self.last_prediction: np.ndarray | None = None
