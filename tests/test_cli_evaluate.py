@@ -128,6 +128,11 @@ def test_shorter_estimate_file_needs_its_frames_longer_is_an_error(tmp_path, cap
     data = json.loads((tmp_path / "r.json").read_text())
     assert data["inputs"]["gt"]["frames"] == [1, 5] and data["sequences"]["gt"]["poses"] == 4
     assert data["sequences"]["gt"]["ate_rmse"] < 1e-9
+    # without alignment too: the estimate starts at the identity at frame 1, and so does the
+    # ground truth it is scored against (1 m off everywhere if it were taken as it is)
+    rc, out, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt", "--frames", "1:5", "--json", tmp_path / "u.json")
+    assert rc == 0, err
+    assert json.loads((tmp_path / "u.json").read_text())["sequences"]["gt"]["ate_rmse"] < 1e-9
     rc, _, err = run_cli(capsys, tmp_path / "gt.txt", tmp_path / "est.txt", "--frames", "0:3")
     assert rc == 2 and "--frames 0:3 are 3 frames, the estimate has 4 poses" in err, err
     results = tmp_path / "res"  # a results folder's poses file says where it starts

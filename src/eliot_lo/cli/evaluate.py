@@ -28,7 +28,11 @@ An estimate shorter than its ground truth (a ``--max-frames`` or ``--frames A:B`
 scored on the frames it covers, and the output says so: a results folder says where it
 starts (against a ground truth of exactly its length, its own ``gt_kitti.txt``, from that
 file's start); for a plain poses file the user says it with ``--frames A:B`` (B - A poses), else
-it is an error, as is a longer one. ``--json`` and ``--plots`` are written like every
+it is an error, as is a longer one. An estimate from a later frame that starts at the
+identity (every run of ``eliot odometry``, KITTI's convention for a trajectory) is scored,
+for the ATE without alignment, against the ground truth of its frames moved to start there
+too, ``inv(G_A) G_k`` (what the run's own ``gt_kitti.txt`` holds), so that the two are
+compared in one frame; t_rel and r_rel do not depend on it, and an alignment removes it. ``--json`` and ``--plots`` are written like every
 command's outputs: all of them at the end, or none. ``--plots`` holds the overlay of all
 estimates (:func:`eliot_lo.plots.plot_comparison`). The ATE is without alignment unless
 ``--align se3|sim3`` (``eliot odometry`` reports it after SE(3) alignment); the table says
@@ -107,7 +111,7 @@ def evaluate(
         for name in comparison_files(all_ids):
             check_output_file(plots / name, "--plots")
     gt_cache: dict[Path, tuple] = {}
-    scored = [_score(run, gt, gt_cache, frames, frame, calib) for run in runs]
+    scored = [_score(run, gt, gt_cache, frames, frame, calib, rebase=align is Align.none) for run in runs]
     reports = {s.name: kitti_evaluate(s.pairs, align=None if align is Align.none else align.value) for s in scored}
 
     _print_table(scored, reports, report_align=align)
@@ -192,9 +196,15 @@ def _run_name(path: Path, pairs: dict[str, tuple[Path, _Estimate]]) -> str:
     return path.stem if path.is_file() else path.absolute().name
 
 
-def _score(run: _Run, gt: Path, gt_cache: dict, frames: str | None, frame: Frame | None, calib: Path | None) -> _Scored:
+def _score(run: _Run, gt: Path, gt_cache: dict, frames: str | None, frame: Frame | None, calib: Path | None,
+           *, rebase: bool = True) -> _Scored:
     """Read ``run``'s estimates and ground truth, check them, pick the scored frames and
-    put each estimate in the frame it is scored in (see the module docs)."""
+    put each estimate in the frame it is scored in (see the module docs); ``rebase``: the
+    ground truth of an estimate from a later frame that starts at the identity is moved to
+    start there too (for the ATE without alignment; an alignment makes it moot)."""
+    import numpy as np
+
+    from eliot_lo.core.geometry import inverse
     from eliot_lo.errors import EliotError
     from eliot_lo.io.kitti import lidar_to_camera, read_poses
     from eliot_lo.io.poses import read_pose_file
@@ -236,7 +246,10 @@ def _score(run: _Run, gt: Path, gt_cache: dict, frames: str | None, frame: Frame
                 why = "no calibration was known to the run" if est_file.from_results else "no calibration is given"
                 out.notes.append(f"sequence {sid}: the estimate is in the LiDAR frame ({why}): scored against the "
                                  "ground truth as it is (--calib, or GT in a KITTI root, scores it in the camera frame)")
-        out.pairs[sid] = (G[first : first + n], P)
+        G_scored = G[first : first + n]
+        if rebase and first > 0 and np.allclose(P[0], np.eye(4), atol=1e-6):  # it starts where its run started
+            G_scored = inverse(G_scored[0]) @ G_scored
+        out.pairs[sid] = (G_scored, P)
         out.first[sid] = first
         out.gt_files[sid] = gt_file
         out.inputs[sid] = entry
