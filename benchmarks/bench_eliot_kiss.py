@@ -142,6 +142,8 @@ def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: i
             row["err_net"] = _motion_error(P, info["R_net"], G, gt[k])
             D = inverse(info["R_cv"]) @ info["R_net"]
             row["result_apart"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
+            D = inverse(info["R_cv"]) @ info["T_net"]  # how far the network's start is from where KISS-ICP went
+            row["net_to_result_cv"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
             row["residual_cv"], row["residual_net"] = info["residual_cv"], info["residual_net"]
         row["err_kept"] = _motion_error(P, est.poses[-1], G, gt[k])
         rows.append(row)
@@ -151,15 +153,16 @@ def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: i
 def summarise(rows: list[dict]) -> str:
     """Per drive: the starts kept, and on the frames registered from two different minima,
     how often the residual's choice is the one with the lower ground-truth error."""
-    out = ["| drive | frames | agree | both (cv / network credited) | network | constant_velocity | two minima: rule right / wrong | max kept error m |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    out = ["| drive | frames | agree | confirm (cv / network credited) | both (cv / network credited) | network | constant_velocity | two minima: rule right / wrong | max kept error m |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for seq in dict.fromkeys(r["seq"] for r in rows):
         rs = [r for r in rows if r["seq"] == seq]
-        n = {k: sum(r["start"] == k for r in rs) for k in ("agree", "both", "both_network", "network", "constant_velocity")}
+        n = {k: sum(r["start"] == k for r in rs)
+             for k in ("agree", "confirm", "confirm_network", "both", "both_network", "network", "constant_velocity")}
         two = [r for r in rs if r["start"] in ("network", "constant_velocity")]
         right = sum((r["err_net"][0] <= r["err_cv"][0]) == (r["start"] == "network") for r in two)
         worst = max(r["err_kept"][0] for r in rs)
-        out.append(f"| {seq} | {len(rs)} | {n['agree']} | {n['both']} / {n['both_network']} | {n['network']} | {n['constant_velocity']} "
+        out.append(f"| {seq} | {len(rs)} | {n['agree']} | {n['confirm']} / {n['confirm_network']} | {n['both']} / {n['both_network']} | {n['network']} | {n['constant_velocity']} "
                    f"| {right} / {len(two) - right} | {worst:.3f} |")  # fmt: skip
     return "\n".join(out) + "\n"
 

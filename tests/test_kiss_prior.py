@@ -22,7 +22,9 @@ def drive():
 
 def _network_says(est, poses, frames, offset=np.eye(4)):
     """Make the estimator's network predict the true motion between the registered frames
-    ``frames`` (times ``offset``), keeping its reference features in step."""
+    ``frames`` (times ``offset``), keeping its reference features in step. The estimator
+    must run its network in this process (``overlap`` 'thread' or 'off')."""
+    assert est._process is None
     real = est.net.motions
     chain = iter(zip(frames[:-1], frames[1:]))
 
@@ -46,19 +48,22 @@ def _run(est, scans, frames):
 
 def test_the_network_start_is_kept_where_constant_velocity_is_wrong(drive, weights):
     """Two scans dropped after frame 3: constant velocity predicts 0.8 m, the car moved 2.4 m;
-    the network (here: the true motion) is kept for that frame, and the pose is right."""
+    the network (here: the true motion) is kept, or credited, for that frame, and the pose
+    is right."""
     poses, scans = drive
     frames = [0, 1, 2, 3, 6, 7]
-    est = make_estimator("eliot_kiss", weights=weights)
-    _network_says(est, poses, frames)
-    starts = []
-    for k in frames:
-        est.register_frame(scans[k], 0.1 * k)
-        starts.append(est.last_result["start"])
-    assert starts[4] in ("network", "both_network"), starts
-    for T, k in zip(est.poses, frames):
-        t_err, r_err = pose_error(T, poses[k])
-        assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
+    for gate, kept in ((None, ("network", "both_network", "confirm_network")), (0.0, ("network", "both_network"))):
+        options = {} if gate is None else {"confirm_translation": gate, "confirm_rotation": gate}
+        est = make_estimator("eliot_kiss", weights=weights, overlap="thread", **options)
+        _network_says(est, poses, frames)
+        starts = []
+        for k in frames:
+            est.register_frame(scans[k], 0.1 * k)
+            starts.append(est.last_result["start"])
+        assert starts[4] in kept, (gate, starts)  # without the confirmation: a second registration
+        for T, k in zip(est.poses, frames):
+            t_err, r_err = pose_error(T, poses[k])
+            assert t_err < 0.05 and r_err < 0.2, (k, t_err, r_err)
     D = inverse(est.last_result["T_cv"]) @ est.last_result["T_net"]  # the frame after the gap
     assert np.linalg.norm(D[:3, 3]) > 1.0  # constant velocity now repeats the 2.4 m gap
 
@@ -68,7 +73,7 @@ def test_the_constant_velocity_start_is_kept_where_the_network_is_wrong(drive, w
     the same one, credited to constant velocity); the trajectory stays right."""
     poses, scans = drive
     frames = list(range(6))
-    est = make_estimator("eliot_kiss", weights=weights)
+    est = make_estimator("eliot_kiss", weights=weights, overlap="thread")
     off = make_se3(axis_angle_to_matrix([0.0, 0.0, np.radians(25.0)]), [2.5, 0.0, 0.0])
     _network_says(est, poses, frames, off)
     starts = []
@@ -93,7 +98,7 @@ def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
     kiss = _run(make_estimator("kiss_icp"), scans, frames)
     cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **OFF), scans, frames)
     np.testing.assert_allclose(np.stack(cv), np.stack(kiss), rtol=0, atol=1e-9)
-    est = make_estimator("eliot_kiss", weights=weights, **OFF)
+    est = make_estimator("eliot_kiss", weights=weights, overlap="thread", **OFF)
     _network_says(est, kiss, frames)  # the network predicts KISS-ICP's motions
     starts = []
     for k in frames:
@@ -144,9 +149,11 @@ def test_batched_equals_sequential(drive, weights):
     got = [o.pose for o in bat.register_many(frames[:2]) + bat.register_many(frames[2:])]
     np.testing.assert_allclose(np.stack(got), np.stack(ref), atol=1e-6)
     assert bat.skipped == [False, False, True, False, False]
-    inline = make_estimator("eliot_kiss", weights=weights, overlap=False)  # the network on this thread
-    alone = [inline.skip_frame() if f is None else inline.register_frame(f) for f in frames]
-    np.testing.assert_allclose(np.stack(alone), np.stack(ref), rtol=0, atol=1e-9)
+    assert seq._process is not None and seq._process.alive  # the default: a worker process
+    for overlap in (False, "thread"):  # the network on this thread, and on a worker thread
+        inline = make_estimator("eliot_kiss", weights=weights, overlap=overlap)
+        alone = [inline.skip_frame() if f is None else inline.register_frame(f) for f in frames]
+        np.testing.assert_allclose(np.stack(alone), np.stack(ref), rtol=0, atol=1e-6)
     seq.reset()  # after a reset: the same run again
     again = [seq.skip_frame() if f is None else seq.register_frame(f) for f in frames]
     np.testing.assert_allclose(np.stack(again), np.stack(ref), rtol=0, atol=1e-9)

@@ -22,16 +22,24 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    Within ``agree_translation`` (m) and ``agree_rotation`` (deg): one registration, from
    ``T_cv``: KISS-ICP itself (without the refinement, the ``kiss_icp`` method's poses, to
    rounding).
-2. Otherwise both starts are registered against the same map, threshold and kernel.
+2. ``confirm`` / ``confirm_network``. Otherwise KISS-ICP registers from ``T_cv`` first; where
+   ``T_net`` lies within ``confirm_translation`` and ``confirm_rotation`` of that result,
+   the network confirms it: one minimum, one registration. The result is kept, and the
+   adaptive threshold is updated from whichever start was closer to it in KISS-ICP's own
+   error measure (:meth:`EliotKissEstimator.model_error`; ``confirm_network``: the
+   network's). Why the gate can be that wide: a second minimum lies a street feature's
+   spacing away (metres), while the network's error is centimetres (the frames mode of
+   ``bench_eliot_kiss.py`` writes the distance of each frame as ``net_to_result_cv``).
+3. Otherwise the network's start is registered too, against the same map, threshold and kernel.
    ``both`` / ``both_network``: results within :data:`SAME_MINIMUM` of each other are one
    minimum; the result kept is the one from the start that was closer to it, in KISS-ICP's
    own error measure (:meth:`EliotKissEstimator.model_error`).
-3. ``network`` / ``constant_velocity``: two minima. Each result is scored by its residual
+4. ``network`` / ``constant_velocity``: two minima. Each result is scored by its residual
    against the map (:meth:`EliotKissEstimator.residuals`: the mean over the registered source
    points of ``min(d, tau)^2``, ``d`` the distance to the nearest map point, ``tau`` this
    scan's correspondence distance, 3 sigma). The network's is kept unless the
    constant-velocity result's residual is lower by more than ``switch_margin``.
-4. ``refine`` (:class:`RefineConfig`, on by default). The kept result is the start of a
+5. ``refine`` (:class:`RefineConfig`, on by default). The kept result is the start of a
    GICP registration (Segal et al., RSS 2009; small_gicp's voxelized GICP, Koide et al.,
    ICRA 2021) of the scan against the refinement's own map: a ``small_gicp.GaussianVoxelMap``
    of the scans registered so far, each downsampled to ``downsampling_resolution`` with a
@@ -71,10 +79,11 @@ the estimator is built, before the first frame.
 
 from __future__ import annotations
 
+import os
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from eliot_lo.core.geometry import inverse, is_se3, orthonormalize, rotation_angle, transform_points
 from eliot_lo.odometry.base import Estimator
@@ -123,18 +132,31 @@ class EliotKissConfig(EliotConfig):
         0.1, ge=0, description="m; predictions closer than this and agree_rotation: one start (KISS-ICP's)"
     )
     agree_rotation: float = Field(0.5, ge=0, description="deg; see agree_translation")
+    confirm_translation: float = Field(
+        0.2, ge=0,
+        description="m; a network prediction closer than this and confirm_rotation to KISS-ICP's result "
+        "from the constant-velocity start confirms it: no second registration",
+    )
+    confirm_rotation: float = Field(0.5, ge=0, description="deg; see confirm_translation")
     switch_margin: float = Field(
         0.1, ge=0, lt=1,
         description="where the two starts reach different minima, the constant-velocity result "
         "replaces the network's only when its residual is lower by more than this fraction",
     )
     refine: RefineConfig = Field(default_factory=RefineConfig)
-    overlap: bool = Field(
-        True,
-        description="run the network, and the refinement's preprocessing of the scan, on worker threads "
-        "while KISS-ICP registers from the constant-velocity start (the same poses either way; faster "
-        "where a second core is free)",
+    overlap: Literal["process", "thread", "off"] = Field(
+        "process",
+        description="where the network runs while KISS-ICP registers from the constant-velocity start: "
+        "'process': a worker process (NetworkWorker; KISS-ICP's bindings hold Python's lock, which "
+        "stalls a thread; a worker thread where the OS is not POSIX), 'thread': a worker thread, 'off': after it, on the caller's thread; the "
+        "refinement's preprocessing of the scan runs on a worker thread unless 'off'; the same poses "
+        "in every case",
     )
+
+    @field_validator("overlap", mode="before")
+    @classmethod
+    def _overlap_bool(cls, v):  # true / false of config files written before the three modes
+        return {True: "process", False: "off"}.get(v, v) if isinstance(v, bool) else v
 
 
 def _apart(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
@@ -169,7 +191,12 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self.last_result: dict[str, Any] = {}
         self._refine_map = None  # the refinement's small_gicp.GaussianVoxelMap (after the first scan)
         self._worker = None  # the worker threads (overlap)
-        self._pending = None  # its last call
+        self._pending = None  # the network's last call on a worker
+        self._process = None  # the network's worker process (overlap='process')
+        if cfg.overlap == "process" and cfg.start != "constant_velocity" and os.name == "posix":
+            from eliot_lo.odometry.worker import NetworkWorker
+
+            self._process = NetworkWorker(cfg, threads=max(1, (cfg.num_threads or 2) - 1))
 
     def _build(self):
         from kiss_icp.kiss_icp import KissICP
@@ -186,11 +213,13 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         return scan, self.net.prepare(scan)  # the network's crop refuses what eliot refuses
 
     def _batch(self, prepared):
-        """One network call for the frames (T_ref_k each; None for the very first scan): on
-        the worker thread with ``overlap`` (each frame's :meth:`_register` waits for it after
-        its constant-velocity registration), else here."""
+        """One network call for the frames (T_ref_k each; None for the very first scan): in
+        the worker process or on the worker thread of ``overlap`` (each frame's
+        :meth:`_register` waits for it after its constant-velocity registration), else here."""
         inputs = [p for _, p in prepared]
-        if self.cfg.overlap:
+        if self._process is not None:
+            motions = self._pending = self._process.submit(inputs)
+        elif self.cfg.overlap != "off":
             motions = self._pending = self._pool().submit(self.net.motions, inputs)
         else:
             motions = self.net.motions(inputs)
@@ -210,7 +239,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         kiss = self._kiss
         frame = kiss.preprocessor.preprocess(kiss_icp_frame(self.cfg.kiss, scan), np.zeros(0), kiss.last_delta)
         refining = self.cfg.refine.enabled
-        if refining and self.cfg.overlap:
+        if refining and self.cfg.overlap != "off":
             cloud = self._pool().submit(self._refine_cloud, frame)
         elif refining:
             cloud = self._refine_cloud(frame)
@@ -234,9 +263,11 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             self._kiss.last_pose = T_world_pred.copy()
 
     def _reset(self):
-        if self._pending is not None:  # a network call still running holds the reference
+        if self._process is not None:  # waits for a call in flight, clears its reference
+            self._process.reset()
+        elif self._pending is not None:  # a network call still running holds the reference
             self._pending.exception()
-            self._pending = None
+        self._pending = None
         self._kiss = self._build()
         self.net.reset()
         self._T_world_ref = None
@@ -246,7 +277,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
     def config(self) -> dict[str, Any]:
         out = {"method": self.name, **self.net.config()}
         out["kiss"] = self.cfg.kiss.model_dump()
-        for key in ("start", "agree_translation", "agree_rotation", "switch_margin", "overlap"):
+        for key in ("start", "agree_translation", "agree_rotation", "confirm_translation", "confirm_rotation",
+                    "switch_margin", "overlap"):
             out[key] = getattr(self.cfg, key)
         out["refine"] = self.cfg.refine.model_dump()
         return out
@@ -266,7 +298,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         return cloud
 
     def refine(self, cloud, T_kiss: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        """Rule step 4 for a scan prepared by :meth:`_refine_cloud` and KISS-ICP's result
+        """Rule step 5 for a scan prepared by :meth:`_refine_cloud` and KISS-ICP's result
         ``T_kiss`` (``T_world_k``) -> ``(T_world_k, info)``; the scan is inserted into the
         refinement's map at the pose returned. ``info``: ``refined`` (whether the GICP result
         was kept), ``correction`` (m, deg from ``T_kiss``; None where the result was not
@@ -317,6 +349,9 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             return R_cv, T_cv, {"start": "constant_velocity"}
         if _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation) and not self.diagnostics:
             return R_cv, T_cv, {"start": "agree"}
+        confirmed = _within(R_cv, T_net, cfg.confirm_translation, cfg.confirm_rotation)
+        if confirmed and not self.diagnostics:
+            return self._confirm(T_cv, R_cv, T_net, {})
         R_net = self._align(source, T_net, sigma)
         info: dict[str, Any] = {"R_cv": R_cv, "R_net": R_net}
         agree = _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation)
@@ -325,6 +360,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             info["residual_cv"], info["residual_net"] = self.residuals(source, [R_cv, R_net], 3.0 * sigma)
         if agree:  # only in diagnostics: the gate would have kept KISS-ICP's single start
             return R_cv, T_cv, dict(info, start="agree")
+        if confirmed:  # only in diagnostics: what the confirmation would have kept
+            return self._confirm(T_cv, R_cv, T_net, info)
         if same:  # one minimum: credit the prediction that was closer to it
             closer_net = self.model_error(T_net, R_net) < self.model_error(T_cv, R_cv)
             return (R_net, T_net, dict(info, start="both_network")) if closer_net else (
@@ -332,6 +369,12 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         if info["residual_cv"] < (1.0 - cfg.switch_margin) * info["residual_net"]:
             return R_cv, T_cv, dict(info, start="constant_velocity")
         return R_net, T_net, dict(info, start="network")
+
+    def _confirm(self, T_cv, R_cv, T_net, info) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+        """Rule step 2: KISS-ICP's result, credited to the start closer to it."""
+        if self.model_error(T_net, R_cv) < self.model_error(T_cv, R_cv):
+            return R_cv, T_net, dict(info, start="confirm_network")
+        return R_cv, T_cv, dict(info, start="confirm")
 
     def model_error(self, T_start: np.ndarray, T: np.ndarray) -> float:
         """KISS-ICP's measure of a prediction's error (its adaptive threshold's): the
