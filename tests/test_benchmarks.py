@@ -66,3 +66,21 @@ def test_the_network_benchmark_runs_every_variant(monkeypatch, preset):
     args = SimpleNamespace(num_points=512, precision=["fp32"], repeat=1, skip_train=False, train_batch=1)
     res = bench_model.bench_preset(preset, args, torch.device("cpu"), scans, {"fp32": 1e9})
     assert res["train"]["pairs_per_s"] > 0 and res["streaming"][0]["frames"] == 2  # the first is warm-up
+
+
+def test_compare_results_passes_equal_figures_and_catches_a_changed_one(monkeypatch, capsys, tmp_path):
+    """Timings may differ (reported as ratios); any other figure that differs fails the run."""
+    import json
+
+    before, after = tmp_path / "before", tmp_path / "after"
+    for d, ms, t_rel in ((before, 10.0, 1.25), (after, 12.0, 1.25)):
+        d.mkdir()
+        (d / "odometry.json").write_text(json.dumps(
+            {"sequences": [{"sequence": "07", "t_rel": t_rel, "ms_per_frame": ms, "breakdown_ms": {"head": ms}}]}))
+    script = BENCHMARKS / "compare_results.py"
+    assert _run(monkeypatch, script, str(before), str(after)) == 0
+    out = capsys.readouterr().out
+    assert "figures: 2 equal" in out and "median 1.200" in out  # the sequence name and t_rel
+    (after / "odometry.json").write_text(json.dumps({"sequences": [{"sequence": "07", "t_rel": 1.2500001, "ms_per_frame": 10.0}]}))
+    assert _run(monkeypatch, script, str(before), str(after)) == 1
+    assert "sequences[07].t_rel: 1.25 -> 1.2500001" in capsys.readouterr().out
