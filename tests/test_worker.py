@@ -24,10 +24,8 @@ def test_the_worker_gives_the_motions_of_the_network_here(weights, scans):
     prepared = [here.prepare(s) for s in scans]
     ref = here.motions(prepared[:1]) + here.motions(prepared[1:3]) + here.motions(prepared[3:])
     worker = NetworkWorker(cfg, threads=1)
-    pending = worker.submit(prepared[:1])
-    with pytest.raises(EliotError, match="in flight"):
-        worker.submit(prepared[1:])
-    got = pending.result() + worker.submit(prepared[1:3]).result() + worker.submit(prepared[3:]).result()
+    calls = [worker.submit(prepared[:1]), worker.submit(prepared[1:3]), worker.submit(prepared[3:])]  # all in flight
+    got = calls[2].result() and (calls[0].result() + calls[1].result() + calls[2].result())
     assert got[0] is None and ref[0] is None
     np.testing.assert_allclose(np.stack(got[1:]), np.stack(ref[1:]), rtol=0, atol=1e-12)
     worker.reset()  # a new sequence: the first scan only starts the chain again
@@ -45,6 +43,9 @@ def test_errors_come_back_as_eliot_errors(weights, tmp_path, scans):
     with pytest.raises(EliotError, match=r"ELiOT expects points \[B, N, 4\]"):
         worker.submit([np.zeros((3, 0), np.float32)]).result()  # an EliotError keeps its message
     assert worker.alive  # the process survives a bad call
+    bad, good = worker.submit([np.array(["abc"])]), worker.submit([np.zeros((4096, 4), np.float32)])
+    with pytest.raises(EliotError, match="TypeError"):
+        good.result() and bad.result()  # one call's error is its own
     worker._process.kill()
     worker._process.wait()
     with pytest.raises(EliotError, match="ended unexpectedly"):

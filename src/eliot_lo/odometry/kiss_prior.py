@@ -122,6 +122,13 @@ class RefineConfig(RegistrationSettings):
 class EliotKissConfig(EliotConfig):
     """ELiOT settings, KISS-ICP's (:class:`KissICPConfig`) and the start rule's."""
 
+    batch_size: int = Field(
+        4, ge=1,
+        description="frames handed over at a time in an offline run: with overlap='process' the "
+        "network computes the later frames' motions while KISS-ICP registers the first (the same "
+        "poses for any value)",
+    )
+
     kiss: KissICPConfig = Field(default_factory=KissICPConfig)
     start: Literal["rule", "network", "constant_velocity"] = Field(
         "rule",
@@ -213,13 +220,15 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         return scan, self.net.prepare(scan)  # the network's crop refuses what eliot refuses
 
     def _batch(self, prepared):
-        """One network call for the frames (T_ref_k each; None for the very first scan): in
-        the worker process or on the worker thread of ``overlap`` (each frame's
-        :meth:`_register` waits for it after its constant-velocity registration), else here."""
+        """The network's motions of the frames (T_ref_k each; None for the very first scan):
+        with ``overlap='process'`` one call a frame, all sent to the worker process at once,
+        so it computes the next frames' while :meth:`_register` registers the first (each
+        frame waits for its own after its constant-velocity registration); on the worker
+        thread (``'thread'``) or here (``'off'``), one call for all."""
         inputs = [p for _, p in prepared]
-        if self._process is not None:
-            motions = self._pending = self._process.submit(inputs)
-        elif self.cfg.overlap != "off":
+        if self._process is not None:  # one call a frame: the process runs ahead of _register
+            return [(scan, self._process.submit([p]), 0) for scan, p in prepared]
+        if self.cfg.overlap != "off":
             motions = self._pending = self._pool().submit(self.net.motions, inputs)
         else:
             motions = self.net.motions(inputs)

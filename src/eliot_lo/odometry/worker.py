@@ -14,7 +14,10 @@ Contract:
   :class:`~eliot_lo.odometry.learned.EliotPredictor`;
 * :meth:`NetworkWorker.submit` sends prepared scans (``EliotPredictor.prepare``'s arrays) and
   returns at once; :meth:`Pending.result` waits for ``EliotPredictor.motions`` of them (the
-  same code on the same inputs); one call in flight at a time;
+  same code on the same inputs). Several calls may be in flight: the process runs them in
+  the order they were sent, each against the reference the one before left, so a caller
+  that sends the next frames before it waits for the first keeps the network busy while it
+  does its own work;
 * an error in the process comes back as :class:`EliotError` with its message, at
   :meth:`Pending.result` (or when the worker is made: missing weights); a process that
   died is an :class:`EliotError` there too;
@@ -30,6 +33,7 @@ import socket
 import subprocess
 import sys
 import weakref
+from collections import deque
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -85,16 +89,21 @@ def _stop(conn: Connection, process: subprocess.Popen) -> None:
 
 
 class Pending:
-    """One :meth:`NetworkWorker.submit` call: :meth:`result` waits for its motions (once;
-    later calls return the same list)."""
+    """One :meth:`NetworkWorker.submit` call: :meth:`result` waits for its motions (and
+    receives the answers of the calls sent before it on the way); later calls return the
+    same list or raise the same error."""
 
     def __init__(self, worker: NetworkWorker):
         self._worker = worker
+        self._done = False
         self._out: list[np.ndarray | None] | None = None
+        self._error: EliotError | None = None
 
     def result(self) -> list[np.ndarray | None]:
-        if self._out is None:
-            self._out = self._worker._receive()
+        while not self._done:
+            self._worker._receive_next()
+        if self._error is not None:
+            raise self._error
         return self._out
 
 
@@ -113,7 +122,7 @@ class NetworkWorker:
         )  # fmt: skip
         theirs.close()
         self._conn = Connection(ours.detach())
-        self._pending: Pending | None = None
+        self._in_flight: deque[Pending] = deque()
         self._finalizer = weakref.finalize(self, _stop, self._conn, self._process)
         try:
             self._conn.send((cfg, int(threads)))
@@ -126,30 +135,37 @@ class NetworkWorker:
             status, payload = self._conn.recv()
         except (EOFError, OSError):
             raise EliotError("the network's worker process ended unexpectedly") from None
-        finally:
-            self._pending = None
         if status == "error":
             raise EliotError(payload)
         return payload
 
+    def _receive_next(self) -> None:
+        """The answer of the oldest call in flight, into its :class:`Pending`."""
+        pending = self._in_flight.popleft()
+        try:
+            pending._out = self._receive()
+        except EliotError as exc:
+            pending._error = exc
+            if not self.alive:  # no answer will come for the others either
+                for other in self._in_flight:
+                    other._error, other._done = exc, True
+                self._in_flight.clear()
+        pending._done = True
+
     def submit(self, prepared: Sequence[np.ndarray]) -> Pending:
-        """Start ``motions`` of ``prepared``; the call before must have been received."""
-        if self._pending is not None:
-            raise EliotError("the network's worker already has a call in flight")
+        """Send ``motions`` of ``prepared``, after the calls in flight."""
         try:
             self._conn.send(("motions", list(prepared)))
         except (OSError, ValueError):
             raise EliotError("the network's worker process ended unexpectedly") from None
-        self._pending = Pending(self)
-        return self._pending
+        pending = Pending(self)
+        self._in_flight.append(pending)
+        return pending
 
     def reset(self) -> None:
-        """Wait for a call in flight (its result is dropped), then clear the reference."""
-        if self._pending is not None:
-            try:
-                self._pending.result()
-            except EliotError:
-                pass
+        """Wait for the calls in flight (their results are dropped), then clear the reference."""
+        while self._in_flight:
+            self._receive_next()
         self._conn.send(("reset",))
 
     def close(self) -> None:
