@@ -222,7 +222,9 @@ def test_config_round_trip(tmp_path, weights):
     assert c["refine"]["enabled"] is True and c["refine"]["downsampling_resolution"] == 0.25
     for bad, field in [({"switch_margin": 1.0}, "switch_margin"), ({"kiss": {"voxels": 1}}, "voxels"),
                        ({"start": "both"}, "start"), ({"agree_rotation": -1}, "agree_rotation"),
-                       ({"refine": {"voxel_resolution": 0}}, "voxel_resolution"), ({"refine": {"icp": 1}}, "icp")]:  # fmt: skip
+                       ({"refine": {"voxel_resolution": 0}}, "voxel_resolution"), ({"refine": {"icp": 1}}, "icp"),
+                       ({"confirm_translation": -0.1}, "confirm_translation"), ({"overlap": "gpu"}, "overlap"),
+                       ({"batch_size": 0}, "batch_size")]:  # fmt: skip
         with pytest.raises(EliotError, match=field):
             make_estimator("eliot_kiss", weights=weights, **bad)
 

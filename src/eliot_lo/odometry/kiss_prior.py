@@ -155,9 +155,9 @@ class EliotKissConfig(EliotConfig):
         "process",
         description="where the network runs while KISS-ICP registers from the constant-velocity start: "
         "'process': a worker process (NetworkWorker; KISS-ICP's bindings hold Python's lock, which "
-        "stalls a thread; a worker thread where the OS is not POSIX), 'thread': a worker thread, 'off': after it, on the caller's thread; the "
-        "refinement's preprocessing of the scan runs on a worker thread unless 'off'; the same poses "
-        "in every case",
+        "stalls a thread; a worker thread where the OS is not POSIX), 'thread': a worker thread, "
+        "'off': after it, on the caller's thread; the refinement's preprocessing of the scan runs "
+        "on a worker thread unless 'off'; the same poses in every case",
     )
 
     @field_validator("overlap", mode="before")
