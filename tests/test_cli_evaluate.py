@@ -243,7 +243,13 @@ def test_ctrl_c_while_plotting_commits_nothing(tmp_path, capsys, monkeypatch):
 
     monkeypatch.setattr(plots_module, "plot_error_curves", plot_error_curves)
     gt, est = _two_sequences(tmp_path)
-    rc, _, err = run_cli(capsys, gt, est, "--json", tmp_path / "r.json", "--plots", tmp_path / "plots")
+    # the CLI notes SIGINT where Python's own handler is in place (a caller's is left alone):
+    # that is this test's premise, whatever a test before in this worker process left there
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        rc, _, err = run_cli(capsys, gt, est, "--json", tmp_path / "r.json", "--plots", tmp_path / "plots")
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert rc == 130, err
     assert not (tmp_path / "r.json").exists() and not (tmp_path / "plots").exists()
     assert [p.name for p in tmp_path.rglob(".*")] == []
