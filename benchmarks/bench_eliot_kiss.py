@@ -106,17 +106,23 @@ def simulate(root: Path, seqs: list[str], frames: int) -> None:
 
 def _motion_error(T_prev: np.ndarray, T: np.ndarray, G_prev: np.ndarray, G: np.ndarray) -> list[float]:
     """``[m, deg]`` between the estimated motion ``inv(T_prev) @ T`` and the true one."""
+    from eliot_lo.core.geometry import inverse
+
+    return _apart(inverse(G_prev) @ G, inverse(T_prev) @ T)
+
+
+def _apart(A: np.ndarray, B: np.ndarray) -> list[float]:
+    """``[m, deg]`` of ``inv(A) @ B``."""
     from eliot_lo.core.geometry import inverse, rotation_angle
 
-    E = inverse(inverse(G_prev) @ G) @ (inverse(T_prev) @ T)
-    return [float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle(E)))]
+    D = inverse(A) @ B
+    return [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
 
 
 def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: int | None = None) -> list[dict]:
     """One row per frame of ``eliot_kiss`` on ``seq``, both starts registered on every frame
     after the first two (``EliotKissEstimator.diagnostics``); the run's poses are those of
     the plain rule (diagnostics only adds the registrations and residuals it would skip)."""
-    from eliot_lo.core.geometry import inverse, rotation_angle
     from eliot_lo.io.kitti import KittiSequence
     from eliot_lo.odometry import make_estimator
 
@@ -133,17 +139,14 @@ def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: i
         P, G = est.poses[-2], gt[k - 1]
         row = {"seq": seq, "frame": k, "start": info["start"], "sigma": info["sigma"],
                "step_m": float(np.linalg.norm((np.linalg.inv(G) @ gt[k])[:3, 3]))}  # fmt: skip
-        D = inverse(info["T_cv"]) @ info["T_net"]
-        row["pred_apart"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
+        row["pred_apart"] = _apart(info["T_cv"], info["T_net"])
         row["err_pred_cv"] = _motion_error(P, info["T_cv"], G, gt[k])
         row["err_pred_net"] = _motion_error(P, info["T_net"], G, gt[k])
         if "R_cv" in info:
             row["err_cv"] = _motion_error(P, info["R_cv"], G, gt[k])
             row["err_net"] = _motion_error(P, info["R_net"], G, gt[k])
-            D = inverse(info["R_cv"]) @ info["R_net"]
-            row["result_apart"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
-            D = inverse(info["R_cv"]) @ info["T_net"]  # how far the network's start is from where KISS-ICP went
-            row["net_to_result_cv"] = [float(np.linalg.norm(D[:3, 3])), float(np.degrees(rotation_angle(D)))]
+            row["result_apart"] = _apart(info["R_cv"], info["R_net"])
+            row["net_to_result_cv"] = _apart(info["R_cv"], info["T_net"])  # the network's start from KISS-ICP's result
             row["residual_cv"], row["residual_net"] = info["residual_cv"], info["residual_net"]
         row["err_kept"] = _motion_error(P, est.poses[-1], G, gt[k])
         rows.append(row)

@@ -27,7 +27,7 @@ import re
 import sys
 from pathlib import Path
 
-#: the last part of a key that names a time, a rate or a resource (matched as a word part)
+#: a part of a key's name that names a time, a rate or a resource (matched as a word part)
 TIMING = re.compile(
     r"(^|_)(ms|s|sec|secs|seconds|hz|fps|per_s|per_cpu_s|throughput|latency|time|rss|mb_s|"
     r"steps_per_s|samples_per_s|wall|cpu|user|sys|achieved|peak)($|_)"

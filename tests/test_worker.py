@@ -44,8 +44,9 @@ def test_errors_come_back_as_eliot_errors(weights, tmp_path, scans):
         worker.submit([np.zeros((3, 0), np.float32)]).result()  # an EliotError keeps its message
     assert worker.alive  # the process survives a bad call
     bad, good = worker.submit([np.array(["abc"])]), worker.submit([np.zeros((4096, 4), np.float32)])
+    assert good.result() == [None]  # receives bad's answer on the way; one call's error is its own
     with pytest.raises(EliotError, match="TypeError"):
-        good.result() and bad.result()  # one call's error is its own
+        bad.result()
     worker._process.kill()
     worker._process.wait()
     with pytest.raises(EliotError, match="ended unexpectedly"):

@@ -356,14 +356,14 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             R_cv = self._align(source, T_cv, sigma)
         if T_net is None or cfg.start == "constant_velocity" or self._kiss.local_map.empty():
             return R_cv, T_cv, {"start": "constant_velocity"}
-        if _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation) and not self.diagnostics:
+        agree = _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation)
+        if agree and not self.diagnostics:
             return R_cv, T_cv, {"start": "agree"}
         confirmed = _within(R_cv, T_net, cfg.confirm_translation, cfg.confirm_rotation)
         if confirmed and not self.diagnostics:
             return self._confirm(T_cv, R_cv, T_net, {})
         R_net = self._align(source, T_net, sigma)
         info: dict[str, Any] = {"R_cv": R_cv, "R_net": R_net}
-        agree = _within(T_cv, T_net, cfg.agree_translation, cfg.agree_rotation)
         same = _within(R_cv, R_net, *SAME_MINIMUM)
         if self.diagnostics or not same:
             info["residual_cv"], info["residual_net"] = self.residuals(source, [R_cv, R_net], 3.0 * sigma)
