@@ -27,9 +27,10 @@ threads and the main thread, on each drive (:func:`cpu_rows`).
 
 ``frames`` mode replays ``eliot_kiss`` on drives and writes one row per frame (JSON lines):
 the network's and the constant-velocity prediction, the KISS-ICP result from each start,
-each result's residual against the map, which start was kept, and each one's error against
-the ground-truth motion. Both starts are registered on every frame there, so the rule's
-threshold can be read off the rows.
+each result's residual against the map, which start was kept, each one's error against
+the ground-truth motion, how far KISS-ICP moved from its own start, and the CPU time of each
+registration (the calling thread's, ms). Both starts are registered on every frame there, so
+the rule's threshold can be read off the rows.
 
 Example (the figures of ``benchmarks/results/2026-12-18-cpu2``: the drives split over four
 runs that shared the machine, 150 frames each, then one table)::
@@ -48,6 +49,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -130,8 +132,19 @@ def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: i
     gt = ds.gt_poses
     est = make_estimator("eliot_kiss", weights=weights, **options)
     est.diagnostics = True
+    ms: list[float] = []  # this frame's KISS-ICP registrations, CPU ms of the calling thread each
+    align = est._align
+
+    def timed_align(source, T_start, sigma):
+        t = time.thread_time()
+        out = align(source, T_start, sigma)
+        ms.append(1e3 * (time.thread_time() - t))
+        return out
+
+    est._align = timed_align
     rows = []
     for k in range(len(ds) if max_frames is None else min(max_frames, len(ds))):
+        ms.clear()
         est.register_frame(ds[k], float(ds.timestamps[k]))
         info = est.last_result
         if k == 0 or info.get("T_net") is None:
@@ -147,7 +160,9 @@ def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: i
             row["err_net"] = _motion_error(P, info["R_net"], G, gt[k])
             row["result_apart"] = _apart(info["R_cv"], info["R_net"])
             row["net_to_result_cv"] = _apart(info["R_cv"], info["T_net"])  # the network's start from KISS-ICP's result
+            row["cv_to_result_cv"] = _apart(info["T_cv"], info["R_cv"])  # how far KISS-ICP moved from its own start
             row["residual_cv"], row["residual_net"] = info["residual_cv"], info["residual_net"]
+            row["align_ms_cv"], row["align_ms_net"] = ms[0], ms[1]  # R_cv first, then R_net (_register, _choose)
         row["err_kept"] = _motion_error(P, est.poses[-1], G, gt[k])
         rows.append(row)
     return rows
@@ -156,8 +171,8 @@ def frame_rows(root: Path, seq: str, weights: Path, options: dict, max_frames: i
 def summarise(rows: list[dict]) -> str:
     """Per drive: the starts kept, and on the frames registered from two different minima,
     how often the residual's choice is the one with the lower ground-truth error."""
-    out = ["| drive | frames | agree | confirm (cv / network credited) | both (cv / network credited) | network | constant_velocity | two minima: rule right / wrong | max kept error m |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    out = ["| drive | frames | agree | confirm (cv / network credited) | both (cv / network credited) | network | constant_velocity | two minima: rule right / wrong | max kept error m | KISS-ICP CPU ms from the cv / network start |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for seq in dict.fromkeys(r["seq"] for r in rows):
         rs = [r for r in rows if r["seq"] == seq]
         n = {k: sum(r["start"] == k for r in rs)
@@ -165,8 +180,11 @@ def summarise(rows: list[dict]) -> str:
         two = [r for r in rs if r["start"] in ("network", "constant_velocity")]
         right = sum((r["err_net"][0] <= r["err_cv"][0]) == (r["start"] == "network") for r in two)
         worst = max(r["err_kept"][0] for r in rs)
+        both = [r for r in rs if "align_ms_cv" in r]
+        cost = (f"{np.mean([r['align_ms_cv'] for r in both]):.1f} / {np.mean([r['align_ms_net'] for r in both]):.1f}"
+                if both else "-")  # fmt: skip
         out.append(f"| {seq} | {len(rs)} | {n['agree']} | {n['confirm']} / {n['confirm_network']} | {n['both']} / {n['both_network']} | {n['network']} | {n['constant_velocity']} "
-                   f"| {right} / {len(two) - right} | {worst:.3f} |")  # fmt: skip
+                   f"| {right} / {len(two) - right} | {worst:.3f} | {cost} |")  # fmt: skip
     return "\n".join(out) + "\n"
 
 
