@@ -47,13 +47,15 @@ def _run(est, scans, frames):
 
 
 def test_the_network_start_is_kept_where_constant_velocity_is_wrong(drive, weights):
-    """Two scans dropped after frame 3: constant velocity predicts 0.8 m, the car moved 2.4 m;
-    the network (here: the true motion) is kept, or credited, for that frame, and the pose
-    is right."""
+    """Two scans dropped after frame 3: constant velocity predicts 0.8 m (KISS-ICP's count of
+    scans: no time scaling), the car moved 2.4 m; the network (here: the true motion) is
+    kept, or credited, for that frame, and the pose is right."""
     poses, scans = drive
     frames = [0, 1, 2, 3, 6, 7]
     for gate, kept in ((None, ("network", "both_network", "confirm_network")), (0.0, ("network", "both_network"))):
-        options = {} if gate is None else {"confirm_translation": gate, "confirm_rotation": gate}
+        options = {"time_scaled_prediction": False}
+        if gate is not None:
+            options.update(confirm_translation=gate, confirm_rotation=gate)
         est = make_estimator("eliot_kiss", weights=weights, overlap="thread", **options)
         _network_says(est, poses, frames)
         starts = []
@@ -238,3 +240,36 @@ def test_every_command_gives_both_parts_their_threads(tmp_path):
     (tmp_path / "k.yaml").write_text("kiss: {max_num_threads: 1}\n")
     _, kept = resolve("eliot_kiss", tmp_path / "k.yaml", RunFlags(weights=weights))
     assert kept.kiss.max_num_threads == 1  # without the flag the file's count stays
+
+
+def test_the_constant_velocity_prediction_follows_the_timestamps_over_a_dropped_scan(drive, weights):
+    """A constant-velocity drive with frame 3 missing: with its timestamps, the prediction
+    for frame 4 spans the two frames' motion and the one for frame 5 one frame's again (each
+    within 5 cm of the truth, a frame being 0.8 m); KISS-ICP's count of scans (time_scaled_prediction
+    false) is a frame short at frame 4 and a frame long at frame 5."""
+    poses, scans = drive
+    frames = [0, 1, 2, 4, 5]
+
+    def predictions(**options):
+        est = make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **OFF, **options)
+        out = {}
+        for k in frames:
+            est.register_frame(scans[k], 0.1 * k)
+            out[k] = est.last_result["T_cv"]
+        return out
+
+    scaled, counted = predictions(), predictions(time_scaled_prediction=False)
+    step = np.linalg.norm(poses[1][:3, 3] - poses[0][:3, 3])
+    for k in (4, 5):
+        assert pose_error(scaled[k], poses[k])[0] < 0.05, (k, pose_error(scaled[k], poses[k]))
+        assert abs(pose_error(counted[k], poses[k])[0] - step) < 0.05, (k, pose_error(counted[k], poses[k]))
+    np.testing.assert_allclose(scaled[2], counted[2], rtol=0, atol=1e-12)  # even gaps: KISS-ICP's own
+
+
+def test_time_scaling_needs_timestamps(drive, weights):
+    """Without timestamps the prediction is KISS-ICP's count of scans."""
+    poses, scans = drive
+    est = make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **OFF)
+    for k in (0, 1, 2, 4):
+        est.register_frame(scans[k])
+    assert abs(pose_error(est.last_result["T_cv"], poses[4])[0] - np.linalg.norm(poses[1][:3, 3] - poses[0][:3, 3])) < 0.05

@@ -12,8 +12,19 @@ package's classes (``KissICP``: preprocessor, voxelization, ``VoxelHashMap``, ad
 threshold, ``Registration``; with ``deskew`` the estimator base deskews each scan before
 the network and KISS-ICP see it, :meth:`~eliot_lo.odometry.base.Estimator.deskew_scan`), and
 chooses the start of each scan's registration by the rule below, then refines the result.
-Where it keeps the constant-velocity start, every step up to the refinement is the
-``kiss_icp`` method's.
+Where it keeps the constant-velocity start on evenly spaced scans, every step up to the
+refinement is the ``kiss_icp`` method's.
+
+The constant-velocity prediction ``T_cv`` is KISS-ICP's (``last_pose @ last_delta``), with
+one change (``time_scaled_prediction``, on by default): where the scan's time gap differs from
+the gap ``last_delta`` spans by more than ``time_gap_tolerance`` (a dropped scan, an uneven
+rate; known from the timestamps), ``last_delta`` is repeated at the same velocity over the new
+gap (``exp(r log(last_delta))``, ``r`` the ratio of the gaps). KISS-ICP counts scans: after a
+dropped scan its prediction is short by a scan's motion, and on the scan after that, long by
+one. Why it matters for speed as well: KISS-ICP's registration from a start 0.5 m off takes
+about three times the iterations of one from a start a few centimetres off
+(``benchmarks/results/2026-12-22-cpu2/eliot_kiss_start_cost.md``). Scans without timestamps
+and evenly spaced scans get KISS-ICP's prediction as it is.
 
 The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says which case):
 
@@ -61,8 +72,8 @@ from the start it came from. That is where the network's value lies for KISS-ICP
 constant velocity alone, every miss (a dropped scan, a stop) widens the threshold and the
 kernel of all later registrations, which makes them less precise; a start that was right
 does not.
-``start: constant_velocity`` leaves the network out (with ``refine.enabled`` false:
-KISS-ICP, for comparisons); ``start: network`` always registers from the network's
+``start: constant_velocity`` leaves the network out (with ``refine.enabled`` and
+``time_scaled_prediction`` false: KISS-ICP, for comparisons); ``start: network`` always registers from the network's
 prediction alone.
 
 The settings' values and the per-frame evidence behind them come from
@@ -145,6 +156,15 @@ class EliotKissConfig(EliotConfig):
         "from the constant-velocity start confirms it: no second registration",
     )
     confirm_rotation: float = Field(0.5, ge=0, description="deg; see confirm_translation")
+    time_scaled_prediction: bool = Field(
+        True,
+        description="scale the constant-velocity prediction by the ratio of the scan's time gap to the gap "
+        "of the motion it repeats, from the timestamps, where the two differ by more than time_gap_tolerance "
+        "(a dropped scan, an uneven rate); KISS-ICP's own prediction counts scans, not seconds",
+    )
+    time_gap_tolerance: float = Field(
+        0.25, ge=0, description="fraction; gaps closer than this to the one before keep KISS-ICP's prediction as it is"
+    )
     switch_margin: float = Field(
         0.1, ge=0, lt=1,
         description="where the two starts reach different minima, the constant-velocity result "
@@ -195,6 +215,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self.net = EliotPredictor(cfg)  # weights refused here, before the first frame
         self._kiss = self._build()
         self._T_world_ref: np.ndarray | None = None
+        self._t_ref: float | None = None  # the timestamp of KISS-ICP's last_pose
+        self._gap_ref: float | None = None  # the seconds KISS-ICP's last_delta spans
         self.last_result: dict[str, Any] = {}
         self._refine_map = None  # the refinement's small_gicp.GaussianVoxelMap (after the first scan)
         self._worker = None  # the worker threads (overlap)
@@ -254,7 +276,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             cloud = self._refine_cloud(frame)
         source, frame_downsample = kiss.voxelize(frame)
         sigma = float(kiss.adaptive_threshold.get_threshold())
-        T_cv = kiss.last_pose @ kiss.last_delta  # KISS-ICP's prediction (= T_world_pred)
+        T_cv = kiss.last_pose @ self._repeated_motion(kiss.last_delta, timestamp)  # KISS-ICP's, time-scaled
         # every case but start='network' registers from T_cv: done while the network runs
         R_cv = None if self.cfg.start == "network" else self._align(source, T_cv, sigma)
         T_ref_k = (motions.result() if hasattr(motions, "result") else motions)[i]
@@ -263,6 +285,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         if refining:
             T_new, info["refine"] = self.refine(cloud.result() if hasattr(cloud, "result") else cloud, T_new)
         kiss_icp_update(kiss, frame_downsample, T_start, T_new)
+        self._gap_ref = None if timestamp is None or self._t_ref is None else float(timestamp) - self._t_ref
+        self._t_ref = None if timestamp is None else float(timestamp)
         self._T_world_ref = T_new.copy()
         self.last_result = dict(info, sigma=sigma, T_cv=T_cv, T_net=T_net)
         return T_new
@@ -270,6 +294,21 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
     def _on_skip(self, T_world_pred, timestamp):
         if self._poses:  # KISS-ICP's model carries the pose forward; the map and reference stay
             self._kiss.last_pose = T_world_pred.copy()
+            self._t_ref = None if timestamp is None else float(timestamp)
+
+    def _repeated_motion(self, delta: np.ndarray, timestamp: float | None) -> np.ndarray:
+        """The motion the constant-velocity prediction repeats: KISS-ICP's ``last_delta``,
+        or, with ``time_scaled_prediction`` where this scan's gap differs from the one
+        ``last_delta`` spans by more than ``time_gap_tolerance``, ``exp(r log(last_delta))``
+        with ``r`` the ratio of the gaps (the same velocity over the new gap)."""
+        if not self.cfg.time_scaled_prediction or timestamp is None or self._t_ref is None or not self._gap_ref:
+            return delta
+        r = (float(timestamp) - self._t_ref) / self._gap_ref
+        if r <= 0 or abs(r - 1.0) <= self.cfg.time_gap_tolerance:
+            return delta
+        from eliot_lo.odometry.deskew import se3_exp, se3_log
+
+        return se3_exp(r * se3_log(delta))
 
     def _reset(self):
         if self._process is not None:  # waits for a call in flight, clears its reference
@@ -280,6 +319,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._kiss = self._build()
         self.net.reset()
         self._T_world_ref = None
+        self._t_ref = self._gap_ref = None
         self._refine_map = None
         self.last_result = {}
 
@@ -287,7 +327,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         out = {"method": self.name, **self.net.config()}
         out["kiss"] = self.cfg.kiss.model_dump()
         for key in ("start", "agree_translation", "agree_rotation", "confirm_translation", "confirm_rotation",
-                    "switch_margin", "overlap"):
+                    "time_scaled_prediction", "time_gap_tolerance", "switch_margin", "overlap"):
             out[key] = getattr(self.cfg, key)
         out["refine"] = self.cfg.refine.model_dump()
         return out
