@@ -26,3 +26,13 @@ def test_unknown_mode_in_a_training_config_names_the_field(tmp_path, capsys, yam
     assert err.startswith("eliot: error: ") and err.count("\n") == 1 and "Traceback" not in err, err
     assert str(cfg) in err and field in err, err
     assert not out.exists()
+
+
+def test_train_help_names_every_preset(capsys):
+    from eliot_lo.train.config import PRESETS
+
+    rc = main(["train", "--help"])
+    out = " ".join(capsys.readouterr().out.replace("│", " ").split())
+    assert rc == 0
+    for name in PRESETS:
+        assert name in out, (name, out)

@@ -7,6 +7,11 @@ from typing import Annotated
 
 import typer
 
+from eliot_lo.io.config import preset_names
+
+#: the training presets, named in ``--config``'s help
+_PRESETS = ", ".join(preset_names(Path(__file__).parents[1] / "train" / "presets"))
+
 
 def _no_library_notes(record) -> bool:
     """Drop Lightning's tips and its listing of absent accelerators (``GPU available: False``)."""
@@ -16,7 +21,7 @@ def _no_library_notes(record) -> bool:
 
 def train(
     data: Annotated[Path, typer.Option("--data", help="KITTI-layout root (sequences/, poses/).")],
-    config: Annotated[str, typer.Option("--config", "-c", help="Preset (kitti, sim, sim_cpu, tiny) or YAML file.")] = "kitti",
+    config: Annotated[str, typer.Option("--config", "-c", help=f"Preset ({_PRESETS}) or YAML file.")] = "kitti",
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder (default: runs/NAME).")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT/checkpoints/last.ckpt.")] = False,
     overrides: Annotated[
