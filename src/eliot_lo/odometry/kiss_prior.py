@@ -73,8 +73,8 @@ constant velocity alone, every miss (a dropped scan, a stop) widens the threshol
 kernel of all later registrations, which makes them less precise; a start that was right
 does not.
 ``start: constant_velocity`` leaves the network out (with ``refine.enabled`` and
-``time_scaled_prediction`` false: KISS-ICP, for comparisons); ``start: network`` always registers from the network's
-prediction alone.
+``time_scaled_prediction`` false: KISS-ICP, for comparisons); ``start: network`` always
+registers from the network's prediction alone.
 
 The settings' values and the per-frame evidence behind them come from
 ``benchmarks/bench_eliot_kiss.py`` (its ``frames`` mode registers both starts on every
