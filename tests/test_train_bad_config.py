@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from eliot_lo.cli import main
@@ -34,5 +36,6 @@ def test_train_help_names_every_preset(capsys):
     rc = main(["train", "--help"])
     out = " ".join(capsys.readouterr().out.replace("│", " ").split())
     assert rc == 0
-    for name in PRESETS:
-        assert name in out, (name, out)
+    named = re.search(r"Preset \(([^)]*)\) or YAML file", out)
+    assert named is not None, out
+    assert named.group(1).split(", ") == list(PRESETS), named.group(1)
