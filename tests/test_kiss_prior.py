@@ -98,7 +98,8 @@ def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
     poses, scans = drive
     frames = list(range(6))
     kiss = _run(make_estimator("kiss_icp"), scans, frames)
-    cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity", **OFF), scans, frames)
+    cv = _run(make_estimator("eliot_kiss", weights=weights, start="constant_velocity", kiss={"max_num_iterations": 500},
+                             **OFF), scans, frames)
     np.testing.assert_allclose(np.stack(cv), np.stack(kiss), rtol=0, atol=1e-9)
     est = make_estimator("eliot_kiss", weights=weights, overlap="thread", **OFF)
     _network_says(est, kiss, frames)  # the network predicts KISS-ICP's motions
@@ -108,6 +109,36 @@ def test_where_the_predictions_agree_it_is_kiss_icp(drive, weights):
         starts.append(est.last_result["start"])
     assert starts[2:] == ["agree"] * 4, starts
     assert est.last_result.get("R_net") is None  # a single registration
+
+
+def test_where_the_predictions_agree_the_refinement_alone_registers(drive, weights):
+    """With the refinement on and a network that agrees with constant velocity, frames 2-5
+    are registered by the refinement alone (no KISS-ICP registration: one call each for
+    frames 0 and 1); the poses are those of agreed_registration='kiss_icp' within 5 mm and
+    0.05 deg; a refinement refused on such a frame falls back to KISS-ICP's registration."""
+    poses, scans = drive
+    frames = list(range(6))
+    runs = {}
+    for mode in ("kiss_icp", "refinement"):
+        est = make_estimator("eliot_kiss", weights=weights, overlap="thread", agreed_registration=mode)
+        _network_says(est, poses, frames)
+        aligns, align = [], est._align
+        est._align = lambda *a: aligns.append(1) or align(*a)
+        starts = []
+        for k in frames:
+            est.register_frame(scans[k], 0.1 * k)
+            starts.append((est.last_result["start"], est.last_result.get("kiss_icp", True)))
+        runs[mode] = (np.stack(est.poses), len(aligns), starts)
+    assert runs["refinement"][2][2:] == [("agree", False)] * 4, runs["refinement"][2]
+    assert runs["refinement"][1] == 2 and runs["kiss_icp"][1] == 6
+    for a, b in zip(runs["refinement"][0], runs["kiss_icp"][0]):
+        t, r = pose_error(a, b)
+        assert t < 0.005 and r < 0.05, (t, r)
+    est = make_estimator("eliot_kiss", weights=weights, overlap="thread", refine={"max_correction": 1e-9})
+    _network_says(est, poses, frames)
+    for k in frames:
+        est.register_frame(scans[k], 0.1 * k)
+        assert est.last_result.get("kiss_icp", True), k  # refused: KISS-ICP registered it
 
 
 def test_the_refinement_lowers_the_rotation_error_of_kiss_icp(weights):

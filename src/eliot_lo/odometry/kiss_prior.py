@@ -31,8 +31,16 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
 1. ``agree``. The network's prediction ``T_net = T_world_ref @ T_ref_k`` (``ref``: the last
    registered scan) and the constant-velocity one ``T_cv`` differ by ``inv(T_cv) @ T_net``.
    Within ``agree_translation`` (m) and ``agree_rotation`` (deg): one registration, from
-   ``T_cv``: KISS-ICP itself (without the refinement, the ``kiss_icp`` method's poses, to
-   rounding).
+   ``T_cv``. With the refinement on (``agreed_registration='refinement'``, the default) that
+   registration is the refinement's alone (step 5, from ``T_cv``; ``last_result["kiss_icp"]``
+   is False): its result replaces KISS-ICP's anyway, and KISS-ICP's registration from a start
+   both predictions agree on lands within millimetres of the same pose, so leaving it out
+   saves a quarter of the frame's CPU for the same trajectory
+   (``benchmarks/results/2026-12-22-cpu2/eliot_kiss_agreed.md``). The network's prediction
+   is then awaited before any registration (the worker runs ahead on the frames handed over
+   with it). Where the refinement refuses, the scan takes steps 2-4 as below. With
+   ``'kiss_icp'``, or without the refinement: KISS-ICP's registration (without the
+   refinement, the ``kiss_icp`` method's poses, to rounding).
 2. ``confirm`` / ``confirm_network``. Otherwise KISS-ICP registers from ``T_cv`` first; where
    ``T_net`` lies within ``confirm_translation`` and ``confirm_rotation`` of that result,
    the network confirms it: one minimum, one registration. The result is kept, and the
@@ -109,7 +117,7 @@ from eliot_lo.odometry.classic import (
 )
 from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, ReadsIntensity, own_deskew
 
-__all__ = ["EliotKissConfig", "EliotKissEstimator", "RefineConfig", "SAME_MINIMUM"]
+__all__ = ["EliotKissConfig", "EliotKissEstimator", "EliotKissICPConfig", "RefineConfig", "SAME_MINIMUM"]
 
 #: two registration results closer than this (m, deg) are one minimum: they differ only
 #: by where the iterations stopped
@@ -130,6 +138,20 @@ class RefineConfig(RegistrationSettings):
     )
 
 
+class EliotKissICPConfig(KissICPConfig):
+    """KISS-ICP's settings inside ``eliot_kiss``: the ``kiss_icp`` method's, except that a
+    registration stops after ``max_num_iterations`` 50 (KISS-ICP's default: 500). Why: its
+    result is only the start of the refinement (rule step 5), and a registration that has
+    not converged by then is one from a start far from its minimum, or one circling the
+    minimum without meeting the convergence criterion: on the hard-stops drive of
+    ``bench_eliot_kiss.py`` (``46``) registrations from the second start ran to 500
+    iterations (0.8-2.7 s each) and ended within centimetres of the first start's result;
+    capped at 50, KISS-ICP's share of that drive fell from 222 to 122 ms a frame for the
+    same trajectory (``benchmarks/results/2026-12-22-cpu2/eliot_kiss_agreed.md``)."""
+
+    max_num_iterations: int = Field(50, ge=1, description="per registration (KISS-ICP's default: 500)")
+
+
 class EliotKissConfig(EliotConfig):
     """ELiOT settings, KISS-ICP's (:class:`KissICPConfig`) and the start rule's."""
 
@@ -140,7 +162,7 @@ class EliotKissConfig(EliotConfig):
         "poses for any value)",
     )
 
-    kiss: KissICPConfig = Field(default_factory=KissICPConfig)
+    kiss: EliotKissICPConfig = Field(default_factory=EliotKissICPConfig)
     start: Literal["rule", "network", "constant_velocity"] = Field(
         "rule",
         description="'rule': the two-start rule of the module docstring; 'network': always from the "
@@ -150,6 +172,13 @@ class EliotKissConfig(EliotConfig):
         0.1, ge=0, description="m; predictions closer than this and agree_rotation: one start (KISS-ICP's)"
     )
     agree_rotation: float = Field(0.5, ge=0, description="deg; see agree_translation")
+    agreed_registration: Literal["refinement", "kiss_icp"] = Field(
+        "refinement",
+        description="where the two predictions agree (rule step 1), which registration takes the scan from "
+        "the constant-velocity start: 'refinement': the GICP refinement alone (its result replaces KISS-ICP's "
+        "anyway; KISS-ICP's registration then runs only where the refinement refuses); 'kiss_icp': KISS-ICP's "
+        "registration, then the refinement; without the refinement always 'kiss_icp'",
+    )
     confirm_translation: float = Field(
         0.2, ge=0,
         description="m; a network prediction closer than this and confirm_rotation to KISS-ICP's result "
@@ -184,6 +213,11 @@ class EliotKissConfig(EliotConfig):
     @classmethod
     def _overlap_bool(cls, v):  # true / false of config files written before the three modes
         return {True: "process", False: "off"}.get(v, v) if isinstance(v, bool) else v
+
+
+def _done(value):
+    """The result of a future (the worker's call), or ``value`` itself."""
+    return value.result() if hasattr(value, "result") else value
 
 
 def _apart(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
@@ -277,19 +311,48 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         source, frame_downsample = kiss.voxelize(frame)
         sigma = float(kiss.adaptive_threshold.get_threshold())
         T_cv = kiss.last_pose @ self._repeated_motion(kiss.last_delta, timestamp)  # KISS-ICP's, time-scaled
-        # every case but start='network' registers from T_cv: done while the network runs
-        R_cv = None if self.cfg.start == "network" else self._align(source, T_cv, sigma)
-        T_ref_k = (motions.result() if hasattr(motions, "result") else motions)[i]
-        T_net = None if T_ref_k is None or self._T_world_ref is None else self._T_world_ref @ T_ref_k
-        T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
-        if refining:
-            T_new, info["refine"] = self.refine(cloud.result() if hasattr(cloud, "result") else cloud, T_new)
+        chosen = self._agreed(cloud, T_cv, motions, i) if self._may_skip_kiss() else None
+        if chosen is None:
+            # every case but start='network' registers from T_cv: done while the network runs
+            R_cv = None if self.cfg.start == "network" else self._align(source, T_cv, sigma)
+            T_net = self._network(motions, i)
+            T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
+            if refining:
+                T_new, info["refine"] = self.refine(_done(cloud), T_new)
+        else:
+            T_new, T_start, info, T_net = chosen
         kiss_icp_update(kiss, frame_downsample, T_start, T_new)
         self._gap_ref = None if timestamp is None or self._t_ref is None else float(timestamp) - self._t_ref
         self._t_ref = None if timestamp is None else float(timestamp)
         self._T_world_ref = T_new.copy()
         self.last_result = dict(info, sigma=sigma, T_cv=T_cv, T_net=T_net)
         return T_new
+
+    def _network(self, motions, i: int) -> np.ndarray | None:
+        """``T_world_k`` the network predicts for frame ``i`` of a call (waits for it)."""
+        T_ref_k = _done(motions)[i]
+        return None if T_ref_k is None or self._T_world_ref is None else self._T_world_ref @ T_ref_k
+
+    def _may_skip_kiss(self) -> bool:
+        """Whether rule step 1 may leave KISS-ICP's registration out (``agreed_registration``)."""
+        c = self.cfg
+        return (c.agreed_registration == "refinement" and c.refine.enabled and c.start == "rule"
+                and not self.diagnostics and self._refine_map is not None and not self._kiss.local_map.empty())
+
+    def _agreed(self, cloud, T_cv, motions, i):
+        """Rule step 1 with ``agreed_registration='refinement'``: where ``T_net`` agrees with
+        ``T_cv``, the refinement registers the scan from ``T_cv`` ->
+        ``(T_world_k, T_cv, info, T_net)``; None where they disagree or the refinement
+        refuses the result (then the scan takes the rule's other steps)."""
+        T_net = self._network(motions, i)
+        if T_net is None or not _within(T_cv, T_net, self.cfg.agree_translation, self.cfg.agree_rotation):
+            return None
+        cloud = _done(cloud)
+        T, refined = self.refine(cloud, T_cv, insert=False)
+        if not refined["refined"]:
+            return None
+        self._refine_map.insert(cloud, T)
+        return T, T_cv, {"start": "agree", "kiss_icp": False, "refine": refined}, T_net
 
     def _on_skip(self, T_world_pred, timestamp):
         if self._poses:  # KISS-ICP's model carries the pose forward; the map and reference stay
@@ -326,8 +389,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
     def config(self) -> dict[str, Any]:
         out = {"method": self.name, **self.net.config()}
         out["kiss"] = self.cfg.kiss.model_dump()
-        for key in ("start", "agree_translation", "agree_rotation", "confirm_translation", "confirm_rotation",
-                    "time_scaled_prediction", "time_gap_tolerance", "switch_margin", "overlap"):
+        for key in ("start", "agree_translation", "agree_rotation", "agreed_registration", "confirm_translation",
+                    "confirm_rotation", "time_scaled_prediction", "time_gap_tolerance", "switch_margin", "overlap"):
             out[key] = getattr(self.cfg, key)
         out["refine"] = self.cfg.refine.model_dump()
         return out
@@ -346,7 +409,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         )  # fmt: skip
         return cloud
 
-    def refine(self, cloud, T_kiss: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    def refine(self, cloud, T_kiss: np.ndarray, *, insert: bool = True) -> tuple[np.ndarray, dict[str, Any]]:
         """Rule step 5 for a scan prepared by :meth:`_refine_cloud` and KISS-ICP's result
         ``T_kiss`` (``T_world_k``) -> ``(T_world_k, info)``; the scan is inserted into the
         refinement's map at the pose returned. ``info``: ``refined`` (whether the GICP result
@@ -362,7 +425,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         if self._refine_map is None:
             self._refine_map = small_gicp.GaussianVoxelMap(c.voxel_resolution)
             self._refine_map.set_lru(horizon=c.lru_horizon)
-            self._refine_map.insert(cloud, T_kiss)
+            if insert:
+                self._refine_map.insert(cloud, T_kiss)
             return T_kiss, {"refined": False, "points": int(cloud.size())}
         res = small_gicp.align(
             self._refine_map, cloud, init_T_target_source=T_kiss, num_threads=c.num_threads,
@@ -378,7 +442,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             T[:3, :3] = orthonormalize(T[:3, :3])
         else:
             T = T_kiss
-        self._refine_map.insert(cloud, T)
+        if insert:
+            self._refine_map.insert(cloud, T)
         return T, info
 
     # ------------------------------------------------------------------ the rule
