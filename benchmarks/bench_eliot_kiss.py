@@ -22,8 +22,9 @@ against the better of gicp and kiss_icp on each drive (within 5 %; strictly bett
 ``merge`` mode makes the one table of several ``table`` runs' JSON files (the drives split
 over runs that share the machine; each run has every method on its drives).
 
-``cpu`` mode: the CPU ms per frame of kiss_icp and eliot_kiss (refinement off and on), all
-threads and the main thread, on each drive (:func:`cpu_rows`).
+``cpu`` mode: the CPU ms per frame of kiss_icp and eliot_kiss (refinement off and on, and with
+``--options``), all threads with the network's worker process, the main thread, and the worker,
+on each drive (:func:`cpu_rows`).
 
 ``frames`` mode replays ``eliot_kiss`` on drives and writes one row per frame (JSON lines):
 the network's and the constant-velocity prediction, the KISS-ICP result from each start,
@@ -205,32 +206,50 @@ def table(root: Path, seqs: list[str], weights: Path, threads: int, max_frames: 
                          out_dir=out_dir, overwrite=True)  # fmt: skip
 
 
-def cpu_rows(root: Path, seqs: list[str], weights: Path, max_frames: int | None) -> str:
-    """Per drive, the CPU ms per frame (all threads of the process, and the main thread
-    alone) of kiss_icp and of eliot_kiss without and with its refinement, after the first
-    frame: on a shared machine, where the wall time is the other jobs', a measure of the
-    work each does (with ``overlap``, the network and the refinement's preprocessing run
-    beside the main thread)."""
+def _process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of process ``pid`` so far (Linux ``/proc``)."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_rows(root: Path, seqs: list[str], weights: Path, max_frames: int | None, options: dict | None = None) -> str:
+    """Per drive, the CPU ms per frame of kiss_icp, of eliot_kiss without its refinement, of
+    eliot_kiss, and of eliot_kiss with ``options``, after the first frame, the frames handed
+    over ``batch_size`` at a time as a benchmark run does: all threads of this process plus
+    the network's worker process (``overlap='process'``), and the main thread alone. On a
+    shared machine, where the wall time is the other jobs', a measure of the work each does:
+    on two cores the rate cannot exceed 2000 / total Hz."""
     import time
 
     from eliot_lo.io.kitti import KittiSequence
     from eliot_lo.odometry import make_estimator
 
-    runs = (("kiss_icp", {}), ("eliot_kiss, refine off", {"weights": weights, "refine": {"enabled": False}}),
-            ("eliot_kiss", {"weights": weights}))  # fmt: skip
+    runs = [("kiss_icp", {}), ("eliot_kiss, refine off", {"weights": weights, "refine": {"enabled": False}}),
+            ("eliot_kiss", {"weights": weights})]  # fmt: skip
+    if options:
+        runs.append((f"eliot_kiss, {json.dumps(options)}", {"weights": weights, **options}))
     out = ["| drive | " + " | ".join(name for name, _ in runs) + " |", "|---|" + "---:|" * len(runs)]
     for seq in seqs:
         ds = KittiSequence(root, seq)
         scans = [ds[k] for k in range(len(ds) if max_frames is None else min(max_frames, len(ds)))]
         cells = []
-        for name, options in runs:
-            est = make_estimator(name.split(",")[0], **options)
+        for name, opts in runs:
+            est = make_estimator(name.split(",")[0], **opts)
             est.register_frame(scans[0], 0.0)
+            worker = getattr(getattr(est, "_process", None), "_process", None)
             cpu, main = time.process_time(), time.thread_time()
-            for k in range(1, len(scans)):
-                est.register_frame(scans[k], 0.1 * k)
+            net = _process_cpu(worker.pid) if worker is not None else 0.0
+            for k in range(1, len(scans), est.batch_size):
+                ks = range(k, min(len(scans), k + est.batch_size))
+                est.register_many([scans[j] for j in ks], [0.1 * j for j in ks])
             n = len(scans) - 1
-            cells.append(f"{1e3 * (time.process_time() - cpu) / n:.0f} (main {1e3 * (time.thread_time() - main) / n:.0f})")
+            net = _process_cpu(worker.pid) - net if worker is not None else 0.0
+            total = time.process_time() - cpu + net
+            cells.append(f"{1e3 * total / n:.0f} (main {1e3 * (time.thread_time() - main) / n:.0f}"
+                         + (f", network {1e3 * net / n:.0f})" if worker is not None else ")"))
+            del est  # its worker process ends with it
         out.append(f"| {seq} {DRIVES.get(seq, '')} | " + " | ".join(cells) + " |")
     return "\n".join(out) + "\n"
 
@@ -309,7 +328,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--threads", type=int, default=1, help="torch and ray-casting threads")
     ap.add_argument("--weights", type=Path, default=None, help="ELiOT weights (default: the shipped ones)")
-    ap.add_argument("--options", default="{}", help="frames and table mode: eliot_kiss settings as JSON")
+    ap.add_argument("--options", default="{}", help="frames, table and cpu mode: eliot_kiss settings as JSON")
     ap.add_argument("--methods", default=",".join(METHODS),
                     help="table mode: the methods to run (the table shows '-' for the others)")
     ap.add_argument("--max-frames", type=int, default=None, help="the first N frames of each drive")
@@ -336,10 +355,11 @@ def main() -> None:
     weights = args.weights or shipped_weights()
     cmd = "python3 benchmarks/bench_eliot_kiss.py " + " ".join(sys.argv[1:])
     if args.mode == "cpu":
-        md = cpu_rows(args.data, seqs, weights, args.max_frames)
+        md = cpu_rows(args.data, seqs, weights, args.max_frames, json.loads(args.options))
         print(md)
         if args.markdown is not None:
-            args.markdown.write_text(f"Command: `{cmd}`\n\nCPU ms per frame, all threads (main thread).\n\n{md}")
+            args.markdown.write_text(f"Command: `{cmd}`\n\nCPU ms per frame: all threads and the network's process "
+                                     f"(the main thread; the network's process).\n\n{md}")
         return
     if args.mode == "frames":
         rows = []

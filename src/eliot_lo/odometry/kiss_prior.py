@@ -143,11 +143,11 @@ class EliotKissICPConfig(KissICPConfig):
     registration stops after ``max_num_iterations`` 50 (KISS-ICP's default: 500). Why: its
     result is only the start of the refinement (rule step 5), and a registration that has
     not converged by then is one from a start far from its minimum, or one circling the
-    minimum without meeting the convergence criterion: on the hard-stops drive of
-    ``bench_eliot_kiss.py`` (``46``) registrations from the second start ran to 500
-    iterations (0.8-2.7 s each) and ended within centimetres of the first start's result;
-    capped at 50, KISS-ICP's share of that drive fell from 222 to 122 ms a frame for the
-    same trajectory (``benchmarks/results/2026-12-22-cpu2/eliot_kiss_agreed.md``)."""
+    minimum without meeting the convergence criterion. On the hard-stops drive of
+    ``bench_eliot_kiss.py`` (``46``) registrations from the network's start took up to 2.7 s
+    (500 iterations; 235 ms on average); capped at 50, at most 0.25 s (124 ms on average),
+    and the rule kept the right result on every frame with two minima, for the same
+    trajectory (``benchmarks/results/2026-12-22-cpu2/eliot_kiss_agreed.md``)."""
 
     max_num_iterations: int = Field(50, ge=1, description="per registration (KISS-ICP's default: 500)")
 
