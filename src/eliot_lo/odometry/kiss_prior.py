@@ -35,7 +35,8 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    registration is the refinement's alone (step 5, from ``T_cv``; ``last_result["kiss_icp"]``
    is False): its result replaces KISS-ICP's anyway, and KISS-ICP's registration from a start
    both predictions agree on lands within millimetres of the same pose, so leaving it out
-   saves a quarter of the frame's CPU for the same trajectory
+   saves a fifth to a third of the frame's CPU (with the iteration cap of
+   :class:`EliotKissICPConfig`) for the same trajectory
    (``benchmarks/results/2026-12-22-cpu2/eliot_kiss_agreed.md``). The network's prediction
    is then awaited before any registration (the worker runs ahead on the frames handed over
    with it). Where the refinement refuses, the scan takes steps 2-4 as below. With
@@ -68,7 +69,8 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    threshold, map and motion model are updated with (below). A refinement with fewer than
    ``min_inliers`` correspondences, not a rigid transform, or farther than
    ``max_correction`` from KISS-ICP's result is refused: KISS-ICP's result is kept
-   (``last_result["refine"]`` says what happened). Why: KISS-ICP registers the scan
+   (``last_result["refine"]`` says what happened; in step 1 without KISS-ICP, the correction
+   is measured from ``T_cv`` and a refused one sends the scan to steps 2-4). Why: KISS-ICP registers the scan
    subsampled at 1.5 voxel sizes (1.5 m at its default 100 m range), point to point;
    GICP's plane-to-plane terms on a scan six times finer pin down the rotation that so
    sparse a point-to-point fit leaves loose, and a map, unlike the previous scan alone,
@@ -313,7 +315,8 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         T_cv = kiss.last_pose @ self._repeated_motion(kiss.last_delta, timestamp)  # KISS-ICP's, time-scaled
         chosen = self._agreed(cloud, T_cv, motions, i) if self._may_skip_kiss() else None
         if chosen is None:
-            # every case but start='network' registers from T_cv: done while the network runs
+            # every case but start='network' registers from T_cv (while the network runs, unless
+            # _agreed already waited for it)
             R_cv = None if self.cfg.start == "network" else self._align(source, T_cv, sigma)
             T_net = self._network(motions, i)
             T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
