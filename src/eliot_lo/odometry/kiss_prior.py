@@ -419,16 +419,18 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         was kept), ``correction`` (m, deg from ``T_kiss``; None where the result was not
         rigid or had too few inliers), ``iterations``, ``num_inliers``, ``points``; the first
         scan (an empty map) and a scan with fewer than ``num_neighbors`` points after the
-        downsampling (no covariances to register: not inserted) keep ``T_kiss``."""
+        downsampling (no covariances to register: not inserted) keep ``T_kiss``. With
+        ``insert=False`` the map is left as it is (no scan inserted, no map started): the caller
+        inserts the scan where it keeps the result."""
         import small_gicp
 
         c = self.cfg.refine
         if cloud.size() < c.num_neighbors:
             return T_kiss, {"refined": False, "points": int(cloud.size())}
-        if self._refine_map is None:
-            self._refine_map = small_gicp.GaussianVoxelMap(c.voxel_resolution)
-            self._refine_map.set_lru(horizon=c.lru_horizon)
+        if self._refine_map is None:  # the first scan starts the map (not with insert=False: no empty map)
             if insert:
+                self._refine_map = small_gicp.GaussianVoxelMap(c.voxel_resolution)
+                self._refine_map.set_lru(horizon=c.lru_horizon)
                 self._refine_map.insert(cloud, T_kiss)
             return T_kiss, {"refined": False, "points": int(cloud.size())}
         res = small_gicp.align(
