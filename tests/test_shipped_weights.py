@@ -67,3 +67,42 @@ def test_shipped_weights_register_the_real_hdl32_pair(shipped):
     E = G.inverse(ref) @ est.register_frame(scans[1])
     assert np.linalg.norm(E[:3, 3]) < 0.030, E[:3, 3]
     assert np.degrees(G.rotation_angle(E[:3, :3])) < 0.4
+
+
+def test_a_wrong_coarse_pose_gives_way_to_the_still_start(shipped, monkeypatch):
+    """On the real HDL-32 pair, the coarse pass made to put P's keypoints 4 m off with a
+    close check (as a repeated structure along the road does): with
+    ``irfe.coarse_rerun_band`` the still start's final pose wins and is within 30 mm of
+    the reference; without it the output follows the wrong coarse pose."""
+    from pathlib import Path
+
+    import torch
+
+    from eliot_lo.io.scans import ScanFolder
+    from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
+
+    folder = Path(__file__).parent / "data" / "small_gicp_pair"
+    ref = np.loadtxt(folder / "T_target_source.txt")
+    scans = ScanFolder(folder)
+    net = EliotPredictor(EliotConfig(weights=shipped))
+    fp, fq = net.encode([net.prepare(scans[0])]), net.encode([net.prepare(scans[1])])
+    coarse = net.model.coarse
+    real_forward = coarse.forward
+
+    def wrong(*args):
+        dq, T, q_hat, valid, p, close = real_forward(*args)
+        T = T.clone()
+        T[:, 0, 3] += 4.0
+        return dq, T, q_hat, valid, p, torch.ones_like(close)
+
+    monkeypatch.setattr(coarse, "forward", wrong)
+    errors = {}
+    for rerun in (True, False):
+        monkeypatch.setattr(net.model, "rerun_radius", 0.3 if rerun else None)
+        with torch.inference_mode():
+            out = net.model.forward_features(fp, fq)
+        T = G.dual_quat_to_matrix(out["dq"].double().numpy())[0]
+        errors[rerun] = np.linalg.norm((G.inverse(ref) @ T)[:3, 3])
+        assert bool(out.get("still_start", torch.tensor([False]))[0]) is rerun
+    assert errors[True] < 0.030, errors
+    assert errors[False] > 0.5, errors

@@ -199,6 +199,15 @@ class IRFEConfig(_Section):
         "pose does (a consensus score, as RANSAC scores its hypotheses; model.flow.CoarseStage). "
         "It keeps a wrong coarse match (a repeated structure along the road) from sending the "
         "main pass astray. None: always the coarse pose."))
+    coarse_rerun_band: float | None = Field(0.0, ge=0.0, le=1.0, description=(
+        "at inference, where the coarse check is close (no motion puts at least as many of "
+        "P's upright keypoints near Q as the coarse pose, less this share, but not clearly "
+        "more), the main and refine passes run again from no motion and the final pose that "
+        "explains clearly more upright keypoints (within coarse_rerun_radius) is kept "
+        "(model.correspondence). None: the coarse pose's result always."))
+    coarse_rerun_radius: float = Field(0.3, gt=0.0, description=(
+        "distance (m) within which a point of Q explains a keypoint when the two final poses "
+        "of coarse_rerun_band are compared"))
     coarse_k: int = Field(32, ge=1, description="candidates per keypoint of the coarse pass")
     coarse_stride: int = Field(2, ge=1, description=(
         "the coarse pass uses every coarse_stride-th keypoint of P (a uniform subset: the "

@@ -24,6 +24,18 @@ c' the set-abstraction width, d the encoder width.
   weights (``head.kind`` 'kabsch' / 'plane'), or the paper's decoder and regression head
   ('regression'); ``refine`` (optional, ``irfe.refine_radius``): a second, finer pass around
   where the first pose puts the keypoints, whose pose is the output.
+* the still start (``irfe.coarse_rerun_band`` / ``coarse_rerun_radius``; in eval mode only,
+  so training is unchanged): where the coarse pass's check is close (no motion explains
+  P's upright keypoints about as well as the coarse pose; :class:`~eliot_lo.model.flow.CoarseStage`),
+  the main pass, the encoder, the head and the refine pass run a second time, looking
+  around P's keypoints themselves, and the final pose that puts clearly more of P's upright
+  keypoints within ``coarse_rerun_radius`` of Q's candidate points (by
+  :data:`~eliot_lo.model.flow.RERUN_MARGIN`) is the output, with that run's matches. The
+  hypotheses are scored as RANSAC scores its hypotheses, but on final poses: a coarse match
+  along a repeated structure (a row of poles or trees) can send the main pass metres away
+  while no motion explains about as much as it does, and only after both passes is the
+  difference clear. It costs a second pair stage on the close pairs only (0-13 % of the
+  pairs of the drives measured).
 
 ``forward_features`` returns ``dq`` (``T_P_Q``), the matches ``q_hat`` / ``valid`` /
 ``weights`` / ``keypoints_p`` of the final pass, and those of the earlier passes
@@ -41,8 +53,10 @@ from eliot_lo.errors import EliotError
 from eliot_lo.model.config import ModelConfig
 from eliot_lo.model.encoding import PositionalEncoding
 from eliot_lo.model.flow import (
-    CoarseStage, FlowEmbedding, KabschHead, PlaneHead, RefineStage, fit_pose, into_q, local_normals,
+    CHECK_MAX_NZ, RERUN_MARGIN, CoarseStage, FlowEmbedding, KabschHead, PlaneHead, RefineStage, consensus, fit_pose,
+    into_q, local_normals,
 )  # fmt: skip
+from eliot_lo.model.geometry_torch import dual_quat_to_matrix
 from eliot_lo.model.head import PoseHead
 from eliot_lo.model.network import PairNetwork, ScanFeatures
 from eliot_lo.model.pointnet2 import SetAbstractionMSG
@@ -70,6 +84,7 @@ class CorrespondenceELiOT(PairNetwork):
         flow_points: int = 2048,
         refine: RefineStage | None = None,
         coarse: CoarseStage | None = None,
+        rerun_radius: float | None = None,
         point_order: str = "hash",
         decoder: TransformerDecoder | None = None,
         dec_pos: PositionalEncoding | None = None,
@@ -83,6 +98,7 @@ class CorrespondenceELiOT(PairNetwork):
         super().__init__(sa, irfe_pos, nn.Linear(width, enc_dim), encoder, point_order=point_order, config=config,
                          stages={"flow": flow, "refine": refine, "coarse": coarse})  # fmt: skip
         self.flow_points = int(flow_points)
+        self.rerun_radius = None if rerun_radius is None else float(rerun_radius)
         if isinstance(head, PoseHead):
             if decoder is None or dec_pos is None or dec_dim is None or n_query is None:
                 raise EliotError("the regression head reads the decoder: give decoder, dec_pos, dec_dim, n_query")
@@ -133,15 +149,27 @@ class CorrespondenceELiOT(PairNetwork):
                 "Q's points and per-point features: encode Q with this model"
             )
         q_xyz_all = feat_q.points[..., :3].contiguous()
-        normals = feat_p.normals
         look = feat_p.xyz  # where the main pass looks for P's keypoints in Q
         init: dict[str, Tensor] = {}
+        close = None
         if self.coarse is not None:
-            dq0, T0, q_hat0, valid0, p0 = self.coarse(
-                feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, normals
+            dq0, T0, q_hat0, valid0, p0, close = self.coarse(
+                feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, feat_p.normals
             )
             look = into_q(feat_p.xyz, T0)
             init = {"dq_init": dq0, "q_hat_init": q_hat0, "valid_init": valid0, "keypoints_init": p0}
+        result = self._main(feat_p, feat_q, look, return_attention)
+        if close is not None and self.rerun_radius is not None and not self.training and bool(close.any()):
+            result = self._rerun(feat_p, feat_q, q_xyz_all, result, close)
+        result.update(init)
+        return result
+
+    def _main(self, feat_p: ScanFeatures, feat_q: ScanFeatures, look: Tensor,
+              return_attention: bool) -> dict[str, Tensor]:  # fmt: skip
+        """The main pass (looking for P's keypoints at ``look``, in Q's frame), the encoder,
+        the head and the refine pass -> the result dict without the coarse pass's keys."""
+        q_xyz_all = feat_q.points[..., :3].contiguous()
+        normals = feat_p.normals
         e, q_hat, valid = self.flow(look, feat_p.features, q_xyz_all, feat_q.point_features)
         flow = (q_hat - feat_p.xyz).to(e.dtype)
         n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
@@ -149,7 +177,7 @@ class CorrespondenceELiOT(PairNetwork):
         memory = self.encoder(self.irfe_proj(s))  # B x M x d
         if self.decoder is not None:  # the paper's decoder and regression head
             result = self._decode(memory, feat_p.xyz, feat_q.xyz, return_attention)
-            result.update(q_hat=q_hat, valid=valid, keypoints_p=feat_p.xyz, **init)
+            result.update(q_hat=q_hat, valid=valid, keypoints_p=feat_p.xyz)
             return result
         n_p = normals[..., :3]
         dq, weights, T1, dq_k = fit_pose(self.head, memory, feat_p.xyz, q_hat, valid, n_p)
@@ -162,5 +190,28 @@ class CorrespondenceELiOT(PairNetwork):
             )
             result.update(dq=dq2, q_hat=q_hat2, valid=valid2, weights=w2, dq_coarse=dq,
                           q_hat_coarse=q_hat, valid_coarse=valid)  # fmt: skip
-        result.update(init)
         return result
+
+    @torch.no_grad()
+    def _rerun(self, feat_p: ScanFeatures, feat_q: ScanFeatures, q_xyz_all: Tensor,
+               result: dict[str, Tensor], close: Tensor) -> dict[str, Tensor]:  # fmt: skip
+        """The still start (``irfe.coarse_rerun_band``, see the module docstring) for the pairs
+        whose coarse check was close; ``result["still_start"]`` ``[B]`` says where it won."""
+        idx = close.nonzero()[:, 0]
+        fp, fq = feat_p[idx], feat_q[idx]
+        other = self._main(fp, fq, fp.xyz, False)
+        upright = fp.normals[..., 2].abs() < CHECK_MAX_NZ
+        kept, still = consensus(fp.xyz, q_xyz_all[idx], (dual_quat_to_matrix(result["dq"][idx].double()),
+                                                         dual_quat_to_matrix(other["dq"].double())),
+                                self.rerun_radius, upright)  # fmt: skip
+        win = still > kept + RERUN_MARGIN
+        wins = torch.zeros_like(close)
+        wins[idx[win]] = True
+        out = dict(result)
+        for key, value in other.items():
+            if key in out and out[key].shape[0] == close.shape[0]:
+                merged = out[key].clone()
+                merged[idx[win]] = value[win].to(merged.dtype)
+                out[key] = merged
+        out["still_start"] = wins
+        return out

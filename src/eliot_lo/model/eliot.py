@@ -207,7 +207,7 @@ def build_model(cfg: ModelConfig | str) -> ELiOT | CorrespondenceELiOT:
             coarse = CoarseStage(
                 sa.out_dim, cfg.irfe.mlp, cfg.irfe.coarse_k, cfg.irfe.coarse_radius, hd.weight_hidden,
                 stride=cfg.irfe.coarse_stride, backend=sa_cfg.backend, plane=plane,
-                check_radius=cfg.irfe.coarse_check_radius,
+                check_radius=cfg.irfe.coarse_check_radius, close_band=cfg.irfe.coarse_rerun_band,
             )  # fmt: skip
     else:
         decoder = TransformerDecoder(
@@ -222,5 +222,6 @@ def build_model(cfg: ModelConfig | str) -> ELiOT | CorrespondenceELiOT:
     decoding = {} if decoder is None else dict(decoder=decoder, dec_pos=dec_pos, **dec)
     return CorrespondenceELiOT(
         sa, irfe_pos, encoder, flow, head, enc_dim=tr.enc_dim, flow_points=cfg.irfe.q_points, refine=refine,
-        coarse=coarse, point_order=cfg.input.point_order, config=cfg, **decoding,
+        coarse=coarse, rerun_radius=cfg.irfe.coarse_rerun_radius, point_order=cfg.input.point_order, config=cfg,
+        **decoding,
     )  # fmt: skip

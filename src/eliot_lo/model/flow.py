@@ -50,10 +50,12 @@ from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix, q
 from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
 
 __all__ = [
+    "CHECK_MAX_NZ",
     "CoarseStage",
     "FlowEmbedding",
     "KabschHead",
     "PlaneHead",
+    "RERUN_MARGIN",
     "RefineStage",
     "fit_pose",
     "into_q",
@@ -240,6 +242,13 @@ CHECK_MAX_NZ = 0.7
 CHECK_MARGIN = 0.1
 
 
+#: the final poses from the coarse and the still start (``irfe.coarse_rerun_band``): the
+#: still start's is kept only where it puts more of P's upright keypoints near Q by this
+#: share (on the drives measured its wins were by 0.06-0.15; where both starts are wrong
+#: the shares differ by less than 0.02)
+RERUN_MARGIN = 0.02
+
+
 class CoarseStage(nn.Module):
     """A first, coarse correspondence pass (``irfe.coarse_radius``): motions beyond the main
     pass's radius.
@@ -258,36 +267,48 @@ class CoarseStage(nn.Module):
     them (:func:`consensus`), else the fitted pose; ``dq`` is the fit either way (what
     training supervises).
 
+    ``close_band`` (``irfe.coarse_rerun_band``): the check is *close* where no motion puts
+    at least as many of those keypoints near Q as the fitted pose, less this share, but not
+    clearly more (``moved - close_band < still <= moved + CHECK_MARGIN``): the fitted pose
+    is handed on, and the network may run its main pass from no motion as well and keep
+    the better final pose (:class:`~eliot_lo.model.correspondence.CorrespondenceELiOT`).
+
     forward(p ``[B, M, 3]``, f ``[B, M, c']``, q_points, g, normals ``[B, M, 4]``) ->
-    ``(dq, T [B, 4, 4] float64, q_hat [B, M', 3], valid [B, M'], p' [B, M', 3])`` with
-    ``T`` the start of the main pass, ``M' = ceil(M / stride)`` and ``p'`` the keypoints
-    it used.
+    ``(dq, T [B, 4, 4] float64, q_hat [B, M', 3], valid [B, M'], p' [B, M', 3], close [B])``
+    with ``T`` the start of the main pass, ``M' = ceil(M / stride)``, ``p'`` the keypoints
+    it used and ``close`` the close checks (all False without ``check_radius`` or
+    ``close_band``).
     """
 
     def __init__(self, c: int, widths: Sequence[int], k: int, radius: float, hidden: int,
                  stride: int = 2, backend: str = "auto", plane: tuple[int, float] | None = None,
-                 check_radius: float | None = None):  # fmt: skip
+                 check_radius: float | None = None, close_band: float | None = None):  # fmt: skip
         super().__init__()
         self.stride = int(stride)
         self.check_radius = None if check_radius is None else float(check_radius)
+        self.close_band = None if close_band is None else float(close_band)
         self.flow = FlowEmbedding(c, widths, k, radius, backend)
         width = self.flow.out_dim + 4
         self.head = KabschHead(width, hidden) if plane is None else PlaneHead(width, hidden, *plane)
 
     def forward(self, p: Tensor, f: Tensor, q_points: Tensor, g: Tensor,
-                normals: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
+                normals: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:  # fmt: skip
         s = self.stride
         keypoints, keypoint_normals = p, normals
         p, f, normals = p[:, ::s], f[:, ::s], normals[:, ::s]
         e, q_hat, valid = self.flow(p, f, q_points, g)
         n_feat = torch.cat([normals[..., :3].abs(), normals[..., 3:]], dim=-1).to(e.dtype)
         dq, _, T, _ = fit_pose(self.head, torch.cat([e, n_feat], dim=-1), p, q_hat, valid, normals[..., :3])
+        close = torch.zeros(T.shape[0], dtype=torch.bool, device=T.device)
         if self.check_radius is not None:
             eye = torch.eye(4, dtype=T.dtype, device=T.device).expand_as(T)
             upright = keypoint_normals[..., 2].abs() < CHECK_MAX_NZ  # walls, poles, cars
             moved, still = consensus(keypoints, q_points, (T, eye), self.check_radius, upright)
-            T = torch.where((still > moved + CHECK_MARGIN)[:, None, None], eye, T)
-        return dq, T, q_hat, valid, p
+            still_wins = still > moved + CHECK_MARGIN
+            T = torch.where(still_wins[:, None, None], eye, T)
+            if self.close_band is not None:
+                close = (still > moved - self.close_band) & ~still_wins
+        return dq, T, q_hat, valid, p, close
 
 
 @torch.no_grad()
