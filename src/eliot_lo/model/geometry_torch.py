@@ -8,6 +8,7 @@ Every function accepts leading batch dimensions and is tested equal to its numpy
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -32,7 +33,9 @@ _EPS = 1e-12
 
 def make_se3(R: Tensor, t: Tensor) -> Tensor:
     """``(..., 4, 4)`` transforms from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
-    batch = torch.broadcast_shapes(R.shape[:-2], t.shape[:-1])
+    # numpy's broadcast rule on the shapes: torch.broadcast_shapes imports torch.fx and sympy
+    # on its first call (~0.5 s, a stall of a streaming frame)
+    batch = tuple(np.broadcast_shapes(tuple(R.shape[:-2]), tuple(t.shape[:-1])))
     T = torch.zeros(batch + (4, 4), dtype=R.dtype, device=R.device)
     T[..., :3, :3] = R
     T[..., :3, 3] = t
