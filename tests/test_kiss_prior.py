@@ -304,3 +304,30 @@ def test_time_scaling_needs_timestamps(drive, weights):
     for k in (0, 1, 2, 4):
         est.register_frame(scans[k])
     assert abs(pose_error(est.last_result["T_cv"], poses[4])[0] - np.linalg.norm(poses[1][:3, 3] - poses[0][:3, 3])) < 0.05
+
+
+def test_on_the_real_pair_it_is_no_worse_than_kiss_icp(shipped):
+    """The real HDL-32 pair of ``tests/data/small_gicp_pair``, with the shipped weights: the
+    refinement would turn KISS-ICP's pose 0.3 deg away from it and from the reference, and
+    align the scan with the previous one worse; ``check_previous`` refuses it, so
+    eliot_kiss is within 1e-9 of kiss_icp's pose. Without the check the refined pose is kept."""
+    from pathlib import Path
+
+    from eliot_lo.core.geometry import rotation_angle
+    from eliot_lo.io.scans import ScanFolder
+
+    scans = ScanFolder(Path(__file__).parent / "data" / "small_gicp_pair")
+    ref = np.loadtxt(Path(__file__).parent / "data" / "small_gicp_pair" / "T_target_source.txt")
+    results = {}
+    for name, method, options in (("kiss", "kiss_icp", {}), ("checked", "eliot_kiss", {}),
+                                  ("unchecked", "eliot_kiss", {"refine": {"check_previous": False}})):  # fmt: skip
+        est = make_estimator(method, **({"weights": shipped, **options} if method == "eliot_kiss" else {}))
+        est.register_frame(scans[0])
+        results[name] = est.register_frame(scans[1])
+        if name == "checked":
+            info = est.last_result["refine"]
+            assert info["refined"] is False and info["previous"]["refined"] > 1.02 * info["previous"]["kiss_icp"]
+    np.testing.assert_allclose(results["checked"], results["kiss"], rtol=0, atol=1e-9)
+    turned = np.degrees(rotation_angle((inverse(results["kiss"]) @ results["unchecked"])[:3, :3]))
+    assert turned > 0.2, turned
+    assert np.degrees(rotation_angle((inverse(ref) @ results["checked"])[:3, :3])) < 0.05

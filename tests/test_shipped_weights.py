@@ -106,3 +106,26 @@ def test_a_wrong_coarse_pose_gives_way_to_the_still_start(shipped, monkeypatch):
         assert bool(out.get("still_start", torch.tensor([False]))[0]) is rerun
     assert errors[True] < 0.030, errors
     assert errors[False] > 0.5, errors
+
+
+def test_a_standstill_never_reruns(shipped):
+    """A scan paired with itself: the coarse pose and no motion tie, but they start the main
+    pass in the same place, so the check is not close and the pair stage runs once."""
+    from pathlib import Path
+
+    import torch
+
+    from eliot_lo.io.scans import ScanFolder
+    from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
+
+    scan = ScanFolder(Path(__file__).parent / "data" / "small_gicp_pair")[0]
+    net = EliotPredictor(EliotConfig(weights=shipped))
+    f = net.encode([net.prepare(scan)])
+    calls = []
+    real_main = net.model._main
+    net.model._main = lambda *a, **k: calls.append(1) or real_main(*a, **k)
+    with torch.inference_mode():
+        out = net.model.forward_features(f, f)
+    assert len(calls) == 1 and "still_start" not in out
+    T = G.dual_quat_to_matrix(out["dq"].double().numpy())[0]
+    assert np.linalg.norm(T[:3, 3]) < 0.05  # the soft matches of a scan with itself: 28 mm

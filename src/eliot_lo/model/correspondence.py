@@ -34,8 +34,8 @@ c' the set-abstraction width, d the encoder width.
   hypotheses are scored as RANSAC scores its hypotheses, but on final poses: a coarse match
   along a repeated structure (a row of poles or trees) can send the main pass metres away
   while no motion explains about as much as it does, and only after both passes is the
-  difference clear. It costs a second pair stage on the close pairs only (0-13 % of the
-  pairs of the drives measured).
+  difference clear. It costs a second pair stage on the close pairs only (0-5 % of the
+  pairs of the drives measured; ``benchmarks/bench_still_start.py``).
 
 ``forward_features`` returns ``dq`` (``T_P_Q``), the matches ``q_hat`` / ``valid`` /
 ``weights`` / ``keypoints_p`` of the final pass, and those of the earlier passes

@@ -56,6 +56,7 @@ __all__ = [
     "KabschHead",
     "PlaneHead",
     "RERUN_MARGIN",
+    "RERUN_MIN_SHIFT",
     "RefineStage",
     "fit_pose",
     "into_q",
@@ -89,9 +90,10 @@ class FlowEmbedding(nn.Module):
         self.proj_f = nn.Linear(c, h)
         self.proj_g = nn.Linear(c, h, bias=False)
         self.proj_x = nn.Linear(3, h, bias=False)
-        layers: list[nn.Module] = [nn.ReLU()]
+        # in place: each ReLU's input is a fresh sum or Linear output that no backward needs
+        layers: list[nn.Module] = [nn.ReLU(inplace=True)]
         for c_in, c_out in zip(widths[:-1], widths[1:]):
-            layers += [nn.Linear(c_in, c_out), nn.ReLU()]
+            layers += [nn.Linear(c_in, c_out), nn.ReLU(inplace=True)]
         self.mlp = nn.Sequential(*layers)
         self.out_dim = widths[-1]
         self.score_e = nn.Linear(widths[-1], widths[-1], bias=False)
@@ -155,7 +157,7 @@ class FlowEmbedding(nn.Module):
         e = h.amax(dim=2)  # B x M x H
         valid = mask.any(dim=-1)  # B x M
         e = torch.where(valid[..., None], e, torch.zeros_like(e))
-        s = self.score(torch.relu(h + self.score_e(e)[:, :, None, :]))[..., 0]
+        s = self.score((h + self.score_e(e)[:, :, None, :]).relu_())[..., 0]
         a = s.float().masked_fill(~mask, float("-inf"))
         a = torch.where(valid[..., None], a, torch.zeros_like(a)).softmax(dim=-1)  # B x M x K
         q_hat = (a[..., None] * offset.float()).sum(dim=2) + p.float()
@@ -244,9 +246,15 @@ CHECK_MARGIN = 0.1
 
 #: the final poses from the coarse and the still start (``irfe.coarse_rerun_band``): the
 #: still start's is kept only where it puts more of P's upright keypoints near Q by this
-#: share (on the drives measured its wins were by 0.06-0.15; where both starts are wrong
-#: the shares differ by less than 0.02)
-RERUN_MARGIN = 0.02
+#: share (on the held-out and fresh drives measured, ``benchmarks/bench_still_start.py``,
+#: it mended the coarse start's gross errors by 0.063-0.170, and where it won by 0.02-0.04
+#: it was as often worse as better)
+RERUN_MARGIN = 0.05
+#: ... and the check counts as close only where the coarse pose moves some keypoint of P by
+#: more than this (m) from where no motion leaves it: two starts closer than that search
+#: overlapping balls (main radius 3 m, refine 1.5 m) and end alike, and at a standstill the
+#: coarse pose and no motion always tie
+RERUN_MIN_SHIFT = 0.5
 
 
 class CoarseStage(nn.Module):
@@ -269,7 +277,9 @@ class CoarseStage(nn.Module):
 
     ``close_band`` (``irfe.coarse_rerun_band``): the check is *close* where no motion puts
     at least as many of those keypoints near Q as the fitted pose, less this share, but not
-    clearly more (``moved - close_band < still <= moved + CHECK_MARGIN``): the fitted pose
+    clearly more (``moved - close_band < still <= moved + CHECK_MARGIN``), and the fitted
+    pose moves some keypoint by more than :data:`RERUN_MIN_SHIFT` (a standstill is never
+    close): the fitted pose
     is handed on, and the network may run its main pass from no motion as well and keep
     the better final pose (:class:`~eliot_lo.model.correspondence.CorrespondenceELiOT`).
 
@@ -307,7 +317,8 @@ class CoarseStage(nn.Module):
             still_wins = still > moved + CHECK_MARGIN
             T = torch.where(still_wins[:, None, None], eye, T)
             if self.close_band is not None:
-                close = (still > moved - self.close_band) & ~still_wins
+                shift = (into_q(keypoints, T) - keypoints).norm(dim=-1).amax(dim=-1)  # B
+                close = (still > moved - self.close_band) & ~still_wins & (shift > RERUN_MIN_SHIFT)
         return dq, T, q_hat, valid, p, close
 
 

@@ -70,7 +70,12 @@ The rule (settings of :class:`EliotKissConfig`; ``last_result["start"]`` says wh
    ``min_inliers`` correspondences, not a rigid transform, or farther than
    ``max_correction`` from KISS-ICP's result is refused: KISS-ICP's result is kept
    (``last_result["refine"]`` says what happened; in step 1 without KISS-ICP, the correction
-   is measured from ``T_cv`` and a refused one sends the scan to steps 2-4). Why: KISS-ICP registers the scan
+   is measured from ``T_cv`` and a refused one sends the scan to steps 2-4). Where KISS-ICP
+   registered the scan (steps 2-4), a refined pose that aligns the scan with the previous
+   scan worse than KISS-ICP's result, by more than ``check_margin`` of a trimmed chamfer
+   residual, is refused too (``check_previous``): the refinement is one more registration,
+   and on the real HDL-32 pair of ``tests/data`` it turned KISS-ICP's pose 0.33 deg away from
+   the reference while aligning the two scans 3 % worse. Why the refinement: KISS-ICP registers the scan
    subsampled at 1.5 voxel sizes (1.5 m at its default 100 m range), point to point;
    GICP's plane-to-plane terms on a scan six times finer pin down the rotation that so
    sparse a point-to-point fit leaves loose, and a map, unlike the previous scan alone,
@@ -138,6 +143,16 @@ class RefineConfig(RegistrationSettings):
     max_correction: float = Field(
         1.0, gt=0, description="m; a refined pose farther than this from KISS-ICP's result: refused, KISS-ICP's kept"
     )
+    check_previous: bool = Field(True, description=(
+        "where KISS-ICP registered the scan (rule steps 2-4), the refined pose is refused where it aligns the "
+        "scan with the previous scan worse than KISS-ICP's result by more than check_margin (the trimmed chamfer "
+        "residual of both downsampled scans, tau = check_distance): KISS-ICP's result is kept"))
+    check_distance: float = Field(1.0, gt=0, description="m; tau of check_previous (a point counts at most tau^2)")
+    check_margin: float = Field(0.02, ge=0, description=(
+        "check_previous: the share by which the refined pose's residual may exceed KISS-ICP's (refinements that "
+        "help change it by well under 1 %: residuals of both poses differ by 0.1-0.2 % on the turning test drive "
+        "where the refinement halves the rotation error; by 3.3 % on the real HDL-32 pair, where it turns the "
+        "pose 0.33 deg away from KISS-ICP's and the reference)"))
 
 
 class EliotKissICPConfig(KissICPConfig):
@@ -255,6 +270,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._gap_ref: float | None = None  # the seconds KISS-ICP's last_delta spans
         self.last_result: dict[str, Any] = {}
         self._refine_map = None  # the refinement's small_gicp.GaussianVoxelMap (after the first scan)
+        self._last_cloud = None  # (cloud, T_world, KdTree or None) of the last scan inserted into that map
         self._worker = None  # the worker threads (overlap)
         self._pending = None  # the network's last call on a worker
         self._process = None  # the network's worker process (overlap='process')
@@ -321,7 +337,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             T_net = self._network(motions, i)
             T_new, T_start, info = self._choose(source, sigma, T_cv, R_cv, T_net)
             if refining:
-                T_new, info["refine"] = self.refine(_done(cloud), T_new)
+                T_new, info["refine"] = self.refine(_done(cloud), T_new, check=self.cfg.refine.check_previous)
         else:
             T_new, T_start, info, T_net = chosen
         kiss_icp_update(kiss, frame_downsample, T_start, T_new)
@@ -354,7 +370,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         T, refined = self.refine(cloud, T_cv, insert=False)
         if not refined["refined"]:
             return None
-        self._refine_map.insert(cloud, T)
+        self._insert(cloud, T)
         return T, T_cv, {"start": "agree", "kiss_icp": False, "refine": refined}, T_net
 
     def _on_skip(self, T_world_pred, timestamp):
@@ -387,6 +403,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._T_world_ref = None
         self._t_ref = self._gap_ref = None
         self._refine_map = None
+        self._last_cloud = None
         self.last_result = {}
 
     def config(self) -> dict[str, Any]:
@@ -412,7 +429,29 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         )  # fmt: skip
         return cloud
 
-    def refine(self, cloud, T_kiss: np.ndarray, *, insert: bool = True) -> tuple[np.ndarray, dict[str, Any]]:
+    def _insert(self, cloud, T: np.ndarray) -> None:
+        """Insert a scan into the refinement's map at ``T``; it becomes the previous scan of
+        ``check_previous``."""
+        self._refine_map.insert(cloud, T)
+        self._last_cloud = (cloud, T.copy(), None)
+
+    def _previous_residual(self, cloud, T: np.ndarray) -> float:
+        """The trimmed chamfer residual of a scan at ``T`` against the last inserted scan:
+        the mean over its points of ``min(d, tau)^2``, ``d`` the distance to the nearest point
+        of that scan, ``tau`` the refinement's ``check_distance``."""
+        import small_gicp
+
+        prev, T_prev, tree = self._last_cloud
+        if tree is None:
+            tree = small_gicp.KdTree(prev, num_threads=self.cfg.refine.num_threads)
+            self._last_cloud = (prev, T_prev, tree)
+        y = transform_points(inverse(T_prev) @ T, np.asarray(cloud.points())[:, :3])
+        _, d2 = tree.batch_nearest_neighbor_search(y, num_threads=self.cfg.refine.num_threads)
+        tau2 = float(self.cfg.refine.check_distance) ** 2
+        return float(np.minimum(np.asarray(d2, dtype=np.float64), tau2).mean())
+
+    def refine(self, cloud, T_kiss: np.ndarray, *, insert: bool = True,
+               check: bool = False) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
         """Rule step 5 for a scan prepared by :meth:`_refine_cloud` and KISS-ICP's result
         ``T_kiss`` (``T_world_k``) -> ``(T_world_k, info)``; the scan is inserted into the
         refinement's map at the pose returned. ``info``: ``refined`` (whether the GICP result
@@ -421,7 +460,9 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         scan (an empty map) and a scan with fewer than ``num_neighbors`` points after the
         downsampling (no covariances to register: not inserted) keep ``T_kiss``. With
         ``insert=False`` the map is left as it is (no scan inserted, no map started): the caller
-        inserts the scan where it keeps the result."""
+        inserts the scan where it keeps the result. With ``check`` (``check_previous``, where
+        KISS-ICP registered the scan) a refined pose that aligns the scan with the previous
+        one worse than ``T_kiss`` does is refused too (``info["previous"]``: both residuals)."""
         import small_gicp
 
         c = self.cfg.refine
@@ -431,7 +472,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
             if insert:
                 self._refine_map = small_gicp.GaussianVoxelMap(c.voxel_resolution)
                 self._refine_map.set_lru(horizon=c.lru_horizon)
-                self._refine_map.insert(cloud, T_kiss)
+                self._insert(cloud, T_kiss)
             return T_kiss, {"refined": False, "points": int(cloud.size())}
         res = small_gicp.align(
             self._refine_map, cloud, init_T_target_source=T_kiss, num_threads=c.num_threads,
@@ -443,12 +484,16 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         ok = res.num_inliers >= c.min_inliers and is_se3(T, atol=1e-4)
         info["correction"] = _apart(T_kiss, T) if ok else None
         info["refined"] = ok and info["correction"][0] <= c.max_correction
+        if info["refined"] and check and self._last_cloud is not None:
+            r_refined, r_kiss = self._previous_residual(cloud, T), self._previous_residual(cloud, T_kiss)
+            info["previous"] = {"refined": r_refined, "kiss_icp": r_kiss}
+            info["refined"] = r_refined <= (1.0 + c.check_margin) * r_kiss
         if info["refined"]:
             T[:3, :3] = orthonormalize(T[:3, :3])
         else:
             T = T_kiss
         if insert:
-            self._refine_map.insert(cloud, T)
+            self._insert(cloud, T)
         return T, info
 
     # ------------------------------------------------------------------ the rule
