@@ -270,7 +270,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._gap_ref: float | None = None  # the seconds KISS-ICP's last_delta spans
         self.last_result: dict[str, Any] = {}
         self._refine_map = None  # the refinement's small_gicp.GaussianVoxelMap (after the first scan)
-        self._last_cloud = None  # (cloud, T_world, KdTree or None) of the last scan inserted into that map
+        self._last_cloud = None  # (cloud, T_world, KdTree) of the last scan inserted into that map
         self._worker = None  # the worker threads (overlap)
         self._pending = None  # the network's last call on a worker
         self._process = None  # the network's worker process (overlap='process')
@@ -366,11 +366,11 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         T_net = self._network(motions, i)
         if T_net is None or not _within(T_cv, T_net, self.cfg.agree_translation, self.cfg.agree_rotation):
             return None
-        cloud = _done(cloud)
-        T, refined = self.refine(cloud, T_cv, insert=False)
+        scan = _done(cloud)
+        T, refined = self.refine(scan, T_cv, insert=False)
         if not refined["refined"]:
             return None
-        self._insert(cloud, T)
+        self._insert(scan, T)
         return T, T_cv, {"start": "agree", "kiss_icp": False, "refine": refined}, T_net
 
     def _on_skip(self, T_world_pred, timestamp):
@@ -419,38 +419,34 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
 
     def _refine_cloud(self, frame: np.ndarray):
         """The scan KISS-ICP registers (``(N, 3)``, its preprocessor's output) as the
-        refinement registers it: a ``small_gicp.PointCloud`` downsampled, with covariances."""
+        refinement registers it: ``(small_gicp.PointCloud, small_gicp.KdTree)``, downsampled,
+        with covariances, and the tree they were estimated with (``check_previous`` reuses it)."""
         import small_gicp
 
         c = self.cfg.refine
-        cloud, _ = small_gicp.preprocess_points(
+        cloud, tree = small_gicp.preprocess_points(
             np.ascontiguousarray(frame, dtype=np.float64), downsampling_resolution=c.downsampling_resolution,
             num_neighbors=c.num_neighbors, num_threads=c.num_threads,
         )  # fmt: skip
-        return cloud
+        return cloud, tree
 
-    def _insert(self, cloud, T: np.ndarray) -> None:
-        """Insert a scan into the refinement's map at ``T``; it becomes the previous scan of
-        ``check_previous``."""
-        self._refine_map.insert(cloud, T)
-        self._last_cloud = (cloud, T.copy(), None)
+    def _insert(self, scan, T: np.ndarray) -> None:
+        """Insert a scan (:meth:`_refine_cloud`) into the refinement's map at ``T``; it becomes
+        the previous scan of ``check_previous``."""
+        self._refine_map.insert(scan[0], T)
+        self._last_cloud = (scan[0], T.copy(), scan[1])
 
     def _previous_residual(self, cloud, T: np.ndarray) -> float:
         """The trimmed chamfer residual of a scan at ``T`` against the last inserted scan:
         the mean over its points of ``min(d, tau)^2``, ``d`` the distance to the nearest point
         of that scan, ``tau`` the refinement's ``check_distance``."""
-        import small_gicp
-
-        prev, T_prev, tree = self._last_cloud
-        if tree is None:
-            tree = small_gicp.KdTree(prev, num_threads=self.cfg.refine.num_threads)
-            self._last_cloud = (prev, T_prev, tree)
+        _, T_prev, tree = self._last_cloud
         y = transform_points(inverse(T_prev) @ T, np.asarray(cloud.points())[:, :3])
         _, d2 = tree.batch_nearest_neighbor_search(y, num_threads=self.cfg.refine.num_threads)
         tau2 = float(self.cfg.refine.check_distance) ** 2
         return float(np.minimum(np.asarray(d2, dtype=np.float64), tau2).mean())
 
-    def refine(self, cloud, T_kiss: np.ndarray, *, insert: bool = True,
+    def refine(self, scan, T_kiss: np.ndarray, *, insert: bool = True,
                check: bool = False) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
         """Rule step 5 for a scan prepared by :meth:`_refine_cloud` and KISS-ICP's result
         ``T_kiss`` (``T_world_k``) -> ``(T_world_k, info)``; the scan is inserted into the
@@ -466,13 +462,14 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         import small_gicp
 
         c = self.cfg.refine
+        cloud = scan[0]
         if cloud.size() < c.num_neighbors:
             return T_kiss, {"refined": False, "points": int(cloud.size())}
         if self._refine_map is None:  # the first scan starts the map (not with insert=False: no empty map)
             if insert:
                 self._refine_map = small_gicp.GaussianVoxelMap(c.voxel_resolution)
                 self._refine_map.set_lru(horizon=c.lru_horizon)
-                self._insert(cloud, T_kiss)
+                self._insert(scan, T_kiss)
             return T_kiss, {"refined": False, "points": int(cloud.size())}
         res = small_gicp.align(
             self._refine_map, cloud, init_T_target_source=T_kiss, num_threads=c.num_threads,
@@ -493,7 +490,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         else:
             T = T_kiss
         if insert:
-            self._insert(cloud, T)
+            self._insert(scan, T)
         return T, info
 
     # ------------------------------------------------------------------ the rule
