@@ -132,7 +132,7 @@ SAME_MINIMUM = (0.05, 0.5)
 
 
 class RefineConfig(RegistrationSettings):
-    """Settings of the GICP refinement of each KISS-ICP result (rule step 4 of the module
+    """Settings of the GICP refinement of each KISS-ICP result (rule step 5 of the module
     docstring): the scan's downsampling, covariances and convergence
     (:class:`~eliot_lo.odometry.classic.RegistrationSettings`, ``gicp``'s defaults), and the
     refinement's map."""
