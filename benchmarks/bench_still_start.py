@@ -40,7 +40,7 @@ def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[d
 
     from eliot_lo.core.geometry import dual_quat_to_matrix, inverse, rotation_angle
     from eliot_lo.io.kitti import KittiSequence
-    from eliot_lo.model.flow import CHECK_MARGIN, CHECK_MAX_NZ, RERUN_MIN_SHIFT, consensus, into_q
+    from eliot_lo.model.flow import CHECK_MAX_NZ, consensus
     from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, shipped_weights
 
     net = EliotPredictor(EliotConfig(weights=weights or shipped_weights()))
@@ -84,14 +84,11 @@ def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[d
         moved, none = consensus(fp.xyz, q, [as_t(T_fit), as_t(np.eye(4))], cfg.coarse_check_radius, upright)
         s_coarse, s_still = consensus(fp.xyz, q, [as_t(pose(coarse)), as_t(pose(still))], cfg.coarse_rerun_radius,
                                       upright)  # fmt: skip
-        shift = float((into_q(fp.xyz, as_t(T_fit)) - fp.xyz).norm(dim=-1).max())
         rows.append({
             "pair": k, "motion_m": float(np.linalg.norm(G[:3, 3])),
             "check_coarse": float(moved), "check_still": float(none),
             "share_coarse": float(s_coarse), "share_still": float(s_still),
-            "close": bool(none > moved - band) and not bool(none > moved + CHECK_MARGIN)
-            and shift > RERUN_MIN_SHIFT,
-            "kept_still": bool(rule.get("still_start", torch.tensor([False]))[0]),
+            "close": bool(rule["coarse_close"][0]), "kept_still": bool(rule["still_start"][0]),
             "error_coarse": error(pose(coarse), G), "error_still": error(pose(still), G),
             "error_rule": error(pose(rule), G),
         })  # fmt: skip

@@ -103,29 +103,37 @@ def test_a_wrong_coarse_pose_gives_way_to_the_still_start(shipped, monkeypatch):
             out = net.model.forward_features(fp, fq)
         T = G.dual_quat_to_matrix(out["dq"].double().numpy())[0]
         errors[rerun] = np.linalg.norm((G.inverse(ref) @ T)[:3, 3])
-        assert bool(out.get("still_start", torch.tensor([False]))[0]) is rerun
+        assert bool(out["coarse_close"][0]) and bool(out["still_start"][0]) is rerun
     assert errors[True] < 0.030, errors
     assert errors[False] > 0.5, errors
 
 
-def test_a_standstill_never_reruns(shipped):
-    """A scan paired with itself: the coarse pose and no motion tie, but they start the main
-    pass in the same place, so the check is not close and the pair stage runs once."""
+def test_a_standstill_never_reruns(shipped, monkeypatch):
+    """A scan paired with itself: the coarse pose and no motion start the main pass in the
+    same place, so even a check that no motion wins by a hair is not close and the pair stage
+    runs once; the same scan moved 2 m ahead, with the same check, is close."""
     from pathlib import Path
 
     import torch
 
+    import eliot_lo.model.flow as flow
     from eliot_lo.io.scans import ScanFolder
     from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
 
     scan = ScanFolder(Path(__file__).parent / "data" / "small_gicp_pair")[0]
+    ahead = scan.copy()
+    ahead[:, 0] -= 2.0  # the sensor 2 m further along x
     net = EliotPredictor(EliotConfig(weights=shipped))
-    f = net.encode([net.prepare(scan)])
+    f, g = net.encode([net.prepare(scan)]), net.encode([net.prepare(ahead)])
+    # the check as close as it gets: no motion explains 0.02 more than the coarse pose
+    tied = [torch.tensor([0.30]), torch.tensor([0.32])]
+    monkeypatch.setattr(flow, "consensus", lambda p, q, poses, r, mask=None: tied[: len(poses)])
     calls = []
     real_main = net.model._main
     net.model._main = lambda *a, **k: calls.append(1) or real_main(*a, **k)
     with torch.inference_mode():
         out = net.model.forward_features(f, f)
-    assert len(calls) == 1 and "still_start" not in out
-    T = G.dual_quat_to_matrix(out["dq"].double().numpy())[0]
-    assert np.linalg.norm(T[:3, 3]) < 0.05  # the soft matches of a scan with itself: 28 mm
+        assert len(calls) == 1 and not out["coarse_close"].any() and not out["still_start"].any()
+        T = G.dual_quat_to_matrix(out["dq"].double().numpy())[0]
+        assert np.linalg.norm(T[:3, 3]) < 0.05  # the soft matches of a scan with itself: 28 mm
+        assert bool(net.model.forward_features(f, g)["coarse_close"][0])

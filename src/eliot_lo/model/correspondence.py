@@ -41,7 +41,9 @@ c' the set-abstraction width, d the encoder width.
 ``weights`` / ``keypoints_p`` of the final pass, and those of the earlier passes
 (``dq_coarse`` / ``q_hat_coarse`` / ``valid_coarse``: the main pass when a refine pass
 follows; ``dq_init`` / ``q_hat_init`` / ``valid_init`` / ``keypoints_init``: the coarse
-pass), which training supervises too.
+pass), which training supervises too. With a coarse pass, ``coarse_close`` ``[B]`` says
+where its check was close (where the still start may run) and ``still_start`` ``[B]``
+where the still start's pose is the output.
 """
 
 from __future__ import annotations
@@ -157,10 +159,13 @@ class CorrespondenceELiOT(PairNetwork):
                 feat_p.xyz, feat_p.features, q_xyz_all, feat_q.point_features, feat_p.normals
             )
             look = into_q(feat_p.xyz, T0)
-            init = {"dq_init": dq0, "q_hat_init": q_hat0, "valid_init": valid0, "keypoints_init": p0}
+            init = {"dq_init": dq0, "q_hat_init": q_hat0, "valid_init": valid0, "keypoints_init": p0,
+                    "coarse_close": close}  # fmt: skip
         result = self._main(feat_p, feat_q, look, return_attention)
         if close is not None and self.rerun_radius is not None and not self.training and bool(close.any()):
             result = self._rerun(feat_p, feat_q, q_xyz_all, result, close)
+        if close is not None:
+            result.setdefault("still_start", torch.zeros_like(close))
         result.update(init)
         return result
 

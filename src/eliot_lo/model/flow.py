@@ -279,9 +279,9 @@ class CoarseStage(nn.Module):
     at least as many of those keypoints near Q as the fitted pose, less this share, but not
     clearly more (``moved - close_band < still <= moved + CHECK_MARGIN``), and the fitted
     pose moves some keypoint by more than :data:`RERUN_MIN_SHIFT` (a standstill is never
-    close): the fitted pose
-    is handed on, and the network may run its main pass from no motion as well and keep
-    the better final pose (:class:`~eliot_lo.model.correspondence.CorrespondenceELiOT`).
+    close): the fitted pose is handed on, and the network may run its main pass from no
+    motion as well and keep the better final pose
+    (:class:`~eliot_lo.model.correspondence.CorrespondenceELiOT`).
 
     forward(p ``[B, M, 3]``, f ``[B, M, c']``, q_points, g, normals ``[B, M, 4]``) ->
     ``(dq, T [B, 4, 4] float64, q_hat [B, M', 3], valid [B, M'], p' [B, M', 3], close [B])``

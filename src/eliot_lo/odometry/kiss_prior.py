@@ -436,15 +436,18 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         self._refine_map.insert(scan[0], T)
         self._last_cloud = (scan[0], T.copy(), scan[1])
 
-    def _previous_residual(self, cloud, T: np.ndarray) -> float:
-        """The trimmed chamfer residual of a scan at ``T`` against the last inserted scan:
-        the mean over its points of ``min(d, tau)^2``, ``d`` the distance to the nearest point
-        of that scan, ``tau`` the refinement's ``check_distance``."""
+    def _previous_residuals(self, cloud, poses: list[np.ndarray]) -> list[float]:
+        """As :meth:`residuals`, against the last inserted scan instead of KISS-ICP's map:
+        for each ``T_world_k`` of ``poses``, the mean over the scan's points of
+        ``min(d, tau)^2``, ``d`` the distance to the nearest point of that scan, ``tau`` the
+        refinement's ``check_distance`` (one nearest-neighbour pass for all poses)."""
         _, T_prev, tree = self._last_cloud
-        y = transform_points(inverse(T_prev) @ T, np.asarray(cloud.points())[:, :3])
+        points = np.asarray(cloud.points())[:, :3]
+        y = np.concatenate([transform_points(inverse(T_prev) @ T, points) for T in poses])
         _, d2 = tree.batch_nearest_neighbor_search(y, num_threads=self.cfg.refine.num_threads)
         tau2 = float(self.cfg.refine.check_distance) ** 2
-        return float(np.minimum(np.asarray(d2, dtype=np.float64), tau2).mean())
+        trimmed = np.minimum(np.asarray(d2, dtype=np.float64), tau2).reshape(len(poses), len(points))
+        return [float(r) for r in trimmed.mean(axis=1)]
 
     def refine(self, scan, T_kiss: np.ndarray, *, insert: bool = True,
                check: bool = False) -> tuple[np.ndarray, dict[str, Any]]:  # fmt: skip
@@ -482,7 +485,7 @@ class EliotKissEstimator(ReadsIntensity, Estimator):
         info["correction"] = _apart(T_kiss, T) if ok else None
         info["refined"] = ok and info["correction"][0] <= c.max_correction
         if info["refined"] and check and self._last_cloud is not None:
-            r_refined, r_kiss = self._previous_residual(cloud, T), self._previous_residual(cloud, T_kiss)
+            r_refined, r_kiss = self._previous_residuals(cloud, [T, T_kiss])
             info["previous"] = {"refined": r_refined, "kiss_icp": r_kiss}
             info["refined"] = r_refined <= (1.0 + c.check_margin) * r_kiss
         if info["refined"]:
