@@ -62,6 +62,7 @@ from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import FrameToFrameEstimator
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
 from eliot_lo.odometry.deskew import DESKEW_HELP
+from eliot_lo.allocator import keep_freed_memory
 from eliot_lo.threads import set_torch_threads
 
 __all__ = [
@@ -121,6 +122,11 @@ class EliotConfig(BaseModel):
         "seed of the point subsampling of weights with the random budget (frame k uses seed + k); "
         "the voxel budget (model input.budget 'voxel', the shipped weights) has no seed"))
     num_threads: int | None = Field(None, ge=1, description="torch CPU threads; None: torch's default")
+    keep_freed_memory: bool = Field(True, description=(
+        "on glibc, keep freed buffers of up to 32 MiB in the process for reuse (eliot_lo.allocator): "
+        "otherwise each of the network's operations may map its buffers again and fault every page in "
+        "(twice the CPU time per pair, depending on what the process did before); false: the process's "
+        "allocator settings are left as they are"))
     intensity_scale: float | Literal["auto"] = Field("auto", description=(
         "for weights that take intensity (model input.in_features 1, in [0, 1]): the stored "
         "value that means full reflectance. 'auto': from the first scan, 1 when its largest "
@@ -150,6 +156,8 @@ class EliotPredictor:
             raise EliotError("weights not found", path=path)
         from eliot_lo.model.serialization import load_weights
 
+        if cfg.keep_freed_memory:
+            keep_freed_memory()
         set_torch_threads(cfg.num_threads)
         self.device = self._device(cfg.device)
         self.model = load_weights(path)  # EliotError on a config that does not match the tensors
