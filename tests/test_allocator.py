@@ -56,7 +56,7 @@ def test_the_learned_estimators_set_it_by_default(monkeypatch):
     calls = []
     monkeypatch.setattr(learned, "keep_freed_memory", lambda: calls.append(1) or True)
     weights = learned.shipped_weights()
-    learned.EliotPredictor(learned.EliotConfig(weights=weights))
-    assert calls == [1]
-    learned.EliotPredictor(learned.EliotConfig(weights=weights, keep_freed_memory=False))
-    assert calls == [1]
+    net = learned.EliotPredictor(learned.EliotConfig(weights=weights))
+    assert calls == [1] and net.config()["keep_freed_memory_resolved"] is True
+    net = learned.EliotPredictor(learned.EliotConfig(weights=weights, keep_freed_memory=False))
+    assert calls == [1] and net.config()["keep_freed_memory_resolved"] is False

@@ -156,8 +156,7 @@ class EliotPredictor:
             raise EliotError("weights not found", path=path)
         from eliot_lo.model.serialization import load_weights
 
-        if cfg.keep_freed_memory:
-            keep_freed_memory()
+        self.kept_freed_memory = keep_freed_memory() if cfg.keep_freed_memory else False
         set_torch_threads(cfg.num_threads)
         self.device = self._device(cfg.device)
         self.model = load_weights(path)  # EliotError on a config that does not match the tensors
@@ -271,6 +270,7 @@ class EliotPredictor:
         out["device_resolved"] = str(self.device)
         out["num_points_resolved"] = self.num_points
         out["intensity_scale_resolved"] = None if self.in_features == 0 else self.intensity_scale
+        out["keep_freed_memory_resolved"] = self.kept_freed_memory  # whether glibc's thresholds are fixed
         out["model"] = self.model_cfg.model_dump(mode="json")
         return out
 
