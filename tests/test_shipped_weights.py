@@ -137,3 +137,28 @@ def test_a_standstill_never_reruns(shipped, monkeypatch):
         T = G.dual_quat_to_matrix(out["dq"].double().numpy())[0]
         assert np.linalg.norm(T[:3, 3]) < 0.05  # the soft matches of a scan with itself: 28 mm
         assert bool(net.model.forward_features(f, g)["coarse_close"][0])
+
+
+def test_a_tied_coarse_check_is_close(shipped, monkeypatch):
+    """Where no motion explains exactly as many upright keypoints as the coarse pose (the
+    shares are counts, so ties happen), the check is close and the still start may run; one
+    keypoint fewer for no motion is not close (``irfe.coarse_rerun_band`` 0)."""
+    from pathlib import Path
+
+    import torch
+
+    import eliot_lo.model.flow as flow
+    from eliot_lo.io.scans import ScanFolder
+    from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
+
+    scan = ScanFolder(Path(__file__).parent / "data" / "small_gicp_pair")[0]
+    ahead = scan.copy()
+    ahead[:, 0] -= 2.0
+    net = EliotPredictor(EliotConfig(weights=shipped))
+    f, g = net.encode([net.prepare(scan)]), net.encode([net.prepare(ahead)])
+    assert net.model.coarse.close_band == 0.0
+    for still, close in ((0.30, True), (0.29, False)):
+        shares = [torch.tensor([0.30]), torch.tensor([still])]
+        monkeypatch.setattr(flow, "consensus", lambda p, q, poses, r, mask=None, s=shares: s[: len(poses)])
+        with torch.inference_mode():
+            assert bool(net.model.forward_features(f, g)["coarse_close"][0]) is close, still

@@ -277,7 +277,7 @@ class CoarseStage(nn.Module):
 
     ``close_band`` (``irfe.coarse_rerun_band``): the check is *close* where no motion puts
     at least as many of those keypoints near Q as the fitted pose, less this share, but not
-    clearly more (``moved - close_band < still <= moved + CHECK_MARGIN``), and the fitted
+    clearly more (``moved - close_band <= still <= moved + CHECK_MARGIN``: a tie is close), and the fitted
     pose moves some keypoint by more than :data:`RERUN_MIN_SHIFT` (a standstill is never
     close): the fitted pose is handed on, and the network may run its main pass from no
     motion as well and keep the better final pose
@@ -318,7 +318,7 @@ class CoarseStage(nn.Module):
             T = torch.where(still_wins[:, None, None], eye, T)
             if self.close_band is not None:
                 shift = (into_q(keypoints, T) - keypoints).norm(dim=-1).amax(dim=-1)  # B
-                close = (still > moved - self.close_band) & ~still_wins & (shift > RERUN_MIN_SHIFT)
+                close = (still >= moved - self.close_band) & ~still_wins & (shift > RERUN_MIN_SHIFT)
         return dq, T, q_hat, valid, p, close
 
 
