@@ -29,9 +29,9 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-def _faults(keep: bool, env: dict | None = None) -> int:
+def _faults(keep: bool) -> int:
     out = subprocess.run([sys.executable, "-c", PATTERN, "1" if keep else "0"], check=True, capture_output=True,
-                         text=True, env=env)  # fmt: skip
+                         text=True)  # fmt: skip
     return int(out.stdout.strip())
 
 

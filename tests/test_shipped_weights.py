@@ -141,8 +141,8 @@ def test_a_standstill_never_reruns(shipped, monkeypatch):
 
 def test_a_tied_coarse_check_is_close(shipped, monkeypatch):
     """Where no motion explains exactly as many upright keypoints as the coarse pose (the
-    shares are counts, so ties happen), the check is close and the still start may run; one
-    keypoint fewer for no motion is not close (``irfe.coarse_rerun_band`` 0)."""
+    shares are counts, so ties happen), the check is close and the still start may run; a
+    smaller share for no motion is not close (``irfe.coarse_rerun_band`` 0)."""
     from pathlib import Path
 
     import torch

@@ -6,10 +6,11 @@ at the top of its heap beyond ``M_TRIM_THRESHOLD``. Both thresholds adapt to the
 program frees, so where they end up depends on what the process did before. A network
 forward pass allocates and frees buffers of hundreds of KiB to a few MiB on every
 operation: where the thresholds are low, each of them is mapped again and every page of it
-faults in zeroed. For the shipped ELiOT weights on one thread that doubled a pair's time
-(2.4 million page faults and 3.7 s of kernel time over 200 frames, against 60 thousand and
-0.2 s with the settings below; ``benchmarks/bench_allocator.py``), and it is why the same
-network ran at different speeds in the CLI's process and in ``eliot_kiss``'s worker process.
+faults in zeroed. For the shipped ELiOT weights on one thread, in ``eliot_kiss``'s worker
+process, that made a pair take 36-49 ms instead of 25 (6-12 thousand page faults and 10-19 ms
+of kernel time a pair, against 40 and 0.3 ms with the settings below;
+``benchmarks/bench_allocator.py``), while the CLI's process, whose thresholds reading the
+scans had already raised, ran the same network at 25 ms.
 
 :func:`keep_freed_memory` fixes both thresholds at the values glibc's own adaptation may
 reach (:data:`MMAP_THRESHOLD`, :data:`TRIM_THRESHOLD`), once per process: a freed buffer

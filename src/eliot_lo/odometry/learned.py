@@ -57,12 +57,12 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from eliot_lo.allocator import keep_freed_memory
 from eliot_lo.core.geometry import dual_quat_to_matrix, inverse, rotation_angle
 from eliot_lo.errors import EliotError
 from eliot_lo.odometry.base import FrameToFrameEstimator
 from eliot_lo.odometry.classic import ClassicConfig, PairRegistration
 from eliot_lo.odometry.deskew import DESKEW_HELP
-from eliot_lo.allocator import keep_freed_memory
 from eliot_lo.threads import set_torch_threads
 
 __all__ = [
