@@ -28,9 +28,13 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_still_start import three_ways  # noqa: E402
 
 SCORES = (("up30", True), ("up15", True), ("all30", True), ("pts15", True), ("pts30", True), ("cham", False))
 MARGINS = (0.0, 0.01, 0.02, 0.03, 0.05)
@@ -49,7 +53,6 @@ def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[d
     model = net.model
     if model.coarse is None or model.coarse.close_band is None:
         raise SystemExit("these weights have no coarse pass or no coarse_rerun_band")
-    stage, band = model.coarse, model.coarse.close_band
     data = KittiSequence(root, seq)
     gt = data.gt_poses
 
@@ -70,14 +73,7 @@ def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[d
         fq = net.encode([net.prepare(data[k])])
         G = inverse(gt[k - 1]) @ gt[k]
         with torch.inference_mode():
-            rule = model.forward_features(fp, fq)
-            try:
-                stage.close_band = None
-                coarse = model.forward_features(fp, fq)
-                model.coarse = None
-                still = model.forward_features(fp, fq)
-            finally:
-                stage.close_band, model.coarse = band, stage
+            rule, coarse, still = three_ways(model, fp, fq)
             q, pts = fq.points[..., :3].contiguous(), fp.points[..., :3].contiguous()
             upright = (fp.normals[..., 2].abs() < CHECK_MAX_NZ)[0]
             row = {"pair": k, "motion": float(np.linalg.norm(G[:3, 3])), "close": bool(rule["coarse_close"][0]),

@@ -35,6 +35,22 @@ import numpy as np
 BAD = 0.3  # metres: a pair off by more than this is a gross error
 
 
+def three_ways(model, fp, fq) -> tuple[dict, dict, dict]:
+    """The pair stage of ``model`` on cached features: as shipped (the rule), from the coarse
+    start alone (``coarse_rerun_band`` off) and from the still start alone (no coarse pass);
+    the model's settings are put back afterwards."""
+    stage, band = model.coarse, model.coarse.close_band
+    rule = model.forward_features(fp, fq)
+    try:
+        stage.close_band = None
+        coarse = model.forward_features(fp, fq)
+        model.coarse = None
+        still = model.forward_features(fp, fq)
+    finally:
+        stage.close_band, model.coarse = band, stage
+    return rule, coarse, still
+
+
 def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[dict]:
     import torch
 
@@ -48,7 +64,6 @@ def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[d
     if model.coarse is None or model.coarse.close_band is None:
         raise SystemExit("these weights have no coarse pass or no coarse_rerun_band")
     cfg = model.config.irfe
-    stage, band = model.coarse, model.coarse.close_band
     data = KittiSequence(root, seq)
     gt = data.gt_poses
     n = min(frames, len(data))
@@ -66,14 +81,7 @@ def run_drive(root: Path, seq: str, frames: int, weights: Path | None) -> list[d
         fq = net.encode([net.prepare(data[k])])
         G = inverse(gt[k - 1]) @ gt[k]
         with torch.inference_mode():
-            rule = model.forward_features(fp, fq)
-            try:
-                stage.close_band = None
-                coarse = model.forward_features(fp, fq)
-                model.coarse = None
-                still = model.forward_features(fp, fq)
-            finally:
-                stage.close_band, model.coarse = band, stage
+            rule, coarse, still = three_ways(model, fp, fq)
         T_fit = dual_quat_to_matrix(coarse["dq_init"].double().cpu().numpy())[0]
         q = fq.points[..., :3].contiguous()
         upright = fp.normals[..., 2].abs() < CHECK_MAX_NZ
