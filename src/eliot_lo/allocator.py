@@ -22,6 +22,7 @@ library is not glibc (macOS, Windows, musl) it does nothing. No numpy, no torch.
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 
@@ -36,17 +37,12 @@ _M_TRIM_THRESHOLD = -1  # mallopt's parameter numbers (malloc.h)
 _M_MMAP_THRESHOLD = -3
 _ENVIRONMENT = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES")
 
-_state: bool | None = None  # the outcome of the first call
-
-
+@functools.cache
 def keep_freed_memory() -> bool:
     """Set glibc's ``M_MMAP_THRESHOLD`` / ``M_TRIM_THRESHOLD`` (see the module docstring)
     once per process -> whether this process runs with them (False where the C library is
     not glibc, where the environment sets the allocator, or where ``mallopt`` refused)."""
-    global _state
-    if _state is None:
-        _state = _set()
-    return _state
+    return _set()
 
 
 def _set() -> bool:
