@@ -25,6 +25,9 @@ reference, read as ``eliot odometry DIR`` reads it (default flags).
 ``--seeds N``: the per-pair error (mean translation error, mm, of consecutive pairs of drive
 ``21``'s first 100 frames) of ``eliot`` with ``seed`` 0..N-1 and its spread (max / min).
 
+``--keypoints N``: the eliot method's ``keypoints`` setting (the shipped file's 1024 by
+default; 512 is the count its tensors were trained with).
+
 Example (the figures of the weights README)::
 
     python3 benchmarks/bench_generalise.py --data /tmp/heldout_any --pair tests/data/small_gicp_pair \\
@@ -105,7 +108,8 @@ def ensure(root: Path, seq: str, frames: int) -> None:
     made.write_text(spec)
 
 
-def pair_errors(folder: Path, methods: list[str], weights: Path | None) -> dict[str, dict[str, float]]:
+def pair_errors(folder: Path, methods: list[str], weights: Path | None,
+                keypoints: int | None = None) -> dict[str, dict[str, float]]:
     """Each method's translation (mm) and rotation (deg) error on a two-scan folder."""
     from eliot_lo.core.geometry import inverse, rotation_angle
     from eliot_lo.io.scans import ScanFolder
@@ -115,7 +119,7 @@ def pair_errors(folder: Path, methods: list[str], weights: Path | None) -> dict[
     scans = ScanFolder(folder)
     out = {}
     for m in methods:
-        est = make_estimator(m, **({"weights": weights} if weights and m.startswith("eliot") else {}))
+        est = make_estimator(m, **(learned_settings(weights, keypoints) if m.startswith("eliot") else {}))
         est.register_frame(scans[0])
         T = est.register_frame(scans[1])
         E = inverse(ref) @ T
@@ -123,7 +127,13 @@ def pair_errors(folder: Path, methods: list[str], weights: Path | None) -> dict[
     return out
 
 
-def seed_spread(root: Path, seq: str, seeds: int, weights: Path | None, frames: int = 100) -> dict:
+def learned_settings(weights: Path | None, keypoints: int | None) -> dict:
+    """The settings of the learned methods this script changes (none left out)."""
+    return {k: v for k, v in (("weights", weights), ("keypoints", keypoints)) if v is not None}
+
+
+def seed_spread(root: Path, seq: str, seeds: int, weights: Path | None, frames: int = 100,
+                keypoints: int | None = None) -> dict:
     """Mean per-pair translation error (mm) of ``eliot`` for seeds 0..seeds-1 on ``seq``."""
     from eliot_lo.core.geometry import inverse, relative
     from eliot_lo.io.kitti import KittiSequence
@@ -134,7 +144,7 @@ def seed_spread(root: Path, seq: str, seeds: int, weights: Path | None, frames: 
     scans = [seqd[k] for k in range(frames)]
     per = []
     for s in range(seeds):
-        est = make_estimator("eliot", seed=s, **({"weights": weights} if weights else {}))
+        est = make_estimator("eliot", seed=s, **learned_settings(weights, keypoints))
         poses = [est.register_frame(x) for x in scans]
         err = [np.linalg.norm((inverse(relative(gt[k], gt[k + 1])) @ relative(poses[k], poses[k + 1]))[:3, 3])
                for k in range(frames - 1)]  # fmt: skip
@@ -153,6 +163,8 @@ def main() -> None:
     ap.add_argument("--pair", type=Path, default=None, help="two-scan folder with T_target_source.txt")
     ap.add_argument("--seeds", type=int, default=0, help="seed-spread check over this many seeds")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--keypoints", type=int, default=None,
+                    help="the eliot method's keypoints setting (default: the weights' own)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
@@ -171,18 +183,19 @@ def main() -> None:
     if seqs:
         for s in seqs:
             ensure(args.data, s, args.frames)
-        table = run_benchmark(args.data, seqs, methods, progress=False,
+        options = None if args.keypoints is None else {"eliot": {"keypoints": args.keypoints}}
+        table = run_benchmark(args.data, seqs, methods, progress=False, method_options=options,
                               flags=RunFlags(weights=args.weights, threads=args.threads))
         print("\n" + "; ".join(f"{s}: {LABELS[s]}" for s in seqs))
         print(table.to_markdown())
         results["table"] = table.to_dict()
     if args.pair is not None:
-        results["pair"] = pair_errors(args.pair, methods, args.weights)
+        results["pair"] = pair_errors(args.pair, methods, args.weights, args.keypoints)
         for m, e in results["pair"].items():
             print(f"pair {args.pair.name} {m}: {e['t_mm']:.1f} mm, {e['r_deg']:.3f} deg")
     if args.seeds:
         ensure(args.data, "21", args.frames)
-        results["seeds"] = seed_spread(args.data, "21", args.seeds, args.weights)
+        results["seeds"] = seed_spread(args.data, "21", args.seeds, args.weights, keypoints=args.keypoints)
         r = results["seeds"]
         print(f"seeds 0-{args.seeds - 1}: mean per-pair error {min(r['mean_mm']):.1f}-{max(r['mean_mm']):.1f} mm, "
               f"spread {r['spread']:.3f}x")

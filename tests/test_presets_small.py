@@ -80,3 +80,40 @@ def test_shipped_weights_are_the_small_c2f_model_and_register_two_simulated_scan
     assert np.isfinite(T_p_q).all() and is_se3(T_p_q, atol=1e-5)
     t = T_p_q[:3, 3]
     assert abs(t[0] - 1.0) < 0.15 and abs(t[1]) < 0.15 and abs(t[2]) < 0.1, t
+
+
+def test_the_eliot_method_runs_the_shipped_tensors_with_another_keypoint_count(shipped, tmp_path):
+    """``keypoints``: the file's tensors in a network with that ``n_key`` (None: the file's
+    own, the 1024 of ``small_c2f``); a count the config refuses is an error naming the file."""
+    import pytest
+
+    from eliot_lo.errors import EliotError
+    from eliot_lo.odometry.learned import EliotConfig, EliotPredictor
+
+    own = EliotPredictor(EliotConfig(weights=shipped))
+    assert own.model.config.set_abstraction.n_key == read_config(shipped).set_abstraction.n_key == 1024
+    fewer = EliotPredictor(EliotConfig(weights=shipped, keypoints=512))
+    assert fewer.model.config.set_abstraction.n_key == 512 and fewer.model.sa.n_key == 512
+    assert fewer.config()["model"]["set_abstraction"]["n_key"] == 512  # what results folders record
+    a, b = own.model.state_dict(), fewer.model.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    rng = np.random.default_rng(0)
+    scan = np.c_[rng.uniform(-20, 20, (6000, 2)), rng.uniform(-1.5, 2, 6000)]
+    feat = fewer.encode([fewer.prepare(scan)])
+    assert feat.xyz.shape[1] == 512
+    with pytest.raises(EliotError) as err:
+        EliotPredictor(EliotConfig(weights=shipped, keypoints=8))  # below the decoder queries
+    assert str(shipped) in str(err.value) and "keypoints 8" in str(err.value)
+
+
+def test_the_hybrids_run_the_network_at_the_trained_keypoint_count(shipped):
+    """eliot_gicp and eliot_kiss take the network's motion only as their registration's start:
+    their default is the 512 keypoints the shipped tensors were trained with (their measured
+    figures), the eliot method's the file's own 1024."""
+    from eliot_lo.odometry import default_settings, make_estimator
+
+    assert default_settings("eliot")["keypoints"] is None
+    assert default_settings("eliot_gicp")["keypoints"] == default_settings("eliot_kiss")["keypoints"] == 512
+    est = make_estimator("eliot_gicp", weights=shipped)
+    assert est.net.model.config.set_abstraction.n_key == 512
+    assert make_estimator("eliot", weights=shipped).net.model.config.set_abstraction.n_key == 1024

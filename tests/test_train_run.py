@@ -319,6 +319,23 @@ def test_export_cli(root, tmp_path, capsys):
     # the exported config describes the training input (inference prepares scans from it)
     inp = read_config(dest).input
     assert (inp.num_points, inp.max_range) == (256, 30.0)
+    # --keypoints: the same tensors, run with another keypoint count (the .json says the trained one)
+    import json
+
+    from eliot_lo.model.serialization import load_weights
+
+    more = tmp_path / "w" / "more.safetensors"
+    trained = read_config(dest).set_abstraction.n_key
+    assert main(["export", str(ckpt), "--out", str(more), "--keypoints", str(2 * trained)]) == 0
+    assert read_config(more).set_abstraction.n_key == 2 * trained
+    assert json.loads(more.with_suffix(".json").read_text())["trained_keypoints"] == trained
+    a, b = load_weights(dest).state_dict(), load_weights(more).state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    few = tmp_path / "w" / "few.safetensors"
+    capsys.readouterr()
+    assert main(["export", str(ckpt), "--out", str(few), "--keypoints", "1"]) == 2  # below the decoder's queries
+    err = capsys.readouterr().err
+    assert "keypoints 1" in err and str(ckpt) in err and not few.exists() and not few.with_suffix(".json").exists()
     # unwritable / wrong-kind outputs: one-line errors before any work
     capsys.readouterr()
     assert main(["export", str(ckpt), "-o", "/proc/x.safetensors"]) == 2

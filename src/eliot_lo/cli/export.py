@@ -14,6 +14,9 @@ def export(
         "model.safetensors"
     ),
     overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace existing weights (and their .json).")] = False,
+    keypoints: Annotated[int | None, typer.Option(
+        "--keypoints", min=1, help="Keypoints per scan the exported file runs with (its set_abstraction.n_key; "
+        "no parameter depends on it). Default: the training run's.")] = None,
 ) -> None:
     """Export the network of a checkpoint; load it with eliot_lo.model.serialization.load_weights."""
     from eliot_lo.io.paths import check_output_file
@@ -21,5 +24,5 @@ def export(
 
     for path in (out, out.with_suffix(".json")):  # before the checkpoint is read
         check_output_file(path, "--out", inputs=[checkpoint], overwrite=overwrite)
-    path = export_checkpoint(checkpoint, out)
+    path = export_checkpoint(checkpoint, out, keypoints=keypoints)
     typer.echo(f"wrote {path} and {path.with_suffix('.json')}")

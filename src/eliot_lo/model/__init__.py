@@ -9,7 +9,15 @@ Typical use::
 """
 
 from eliot_lo.model.config import ModelConfig, load_model_config
-from eliot_lo.model.eliot import CorrespondenceELiOT, ELiOT, PairNetwork, ScanFeatures, build_model, pair_autocast
+from eliot_lo.model.eliot import (
+    CorrespondenceELiOT,
+    ELiOT,
+    PairNetwork,
+    ScanFeatures,
+    build_model,
+    pair_autocast,
+    with_keypoints,
+)
 
 __all__ = [
     "CorrespondenceELiOT",
@@ -18,6 +26,7 @@ __all__ = [
     "ModelConfig",
     "ScanFeatures",
     "build_model",
+    "with_keypoints",
     "load_model_config",
     "pair_autocast",
 ]

@@ -51,7 +51,7 @@ from eliot_lo.model.pointnet2 import SetAbstractionMSG
 from eliot_lo.model.transformer import TransformerDecoder, TransformerEncoder
 
 __all__ = ["CorrespondenceELiOT", "ELiOT", "PairNetwork", "ScanFeatures", "build_model", "hash_order",
-           "pair_autocast"]
+           "pair_autocast", "with_keypoints"]
 
 
 class ELiOT(PairNetwork):
@@ -225,3 +225,25 @@ def build_model(cfg: ModelConfig | str) -> ELiOT | CorrespondenceELiOT:
         coarse=coarse, rerun_radius=cfg.irfe.coarse_rerun_radius, point_order=cfg.input.point_order, config=cfg,
         **decoding,
     )  # fmt: skip
+
+
+def with_keypoints(model: ELiOT | CorrespondenceELiOT, keypoints: int | None, path=None):
+    """``model`` run with ``keypoints`` per scan (``set_abstraction.n_key``): its tensors in
+    the network built from the config with that count (no parameter depends on it); ``None``
+    or the model's own count: ``model`` itself. A count the config refuses (below the
+    decoder's queries) is an :class:`EliotError` naming ``path`` (the weights file)."""
+    from pydantic import ValidationError
+
+    cfg = model.config
+    if keypoints is None or int(keypoints) == cfg.set_abstraction.n_key:
+        return model
+    data = cfg.model_dump(mode="json")
+    data["set_abstraction"]["n_key"] = int(keypoints)
+    try:
+        changed = ModelConfig.model_validate(data)
+    except ValidationError as exc:
+        reason = "; ".join(e["msg"] for e in exc.errors())
+        raise EliotError(f"keypoints {keypoints}: {reason}", path=path) from None
+    out = build_model(changed)
+    out.load_state_dict(model.state_dict(), strict=True)
+    return out.to(next(model.parameters()).device).train(model.training)

@@ -122,7 +122,13 @@ from eliot_lo.odometry.classic import (
     kiss_icp_update,
     require_kiss_icp,
 )
-from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, ReadsIntensity, own_deskew
+from eliot_lo.odometry.learned import (
+    EliotConfig,
+    EliotPredictor,
+    ReadsIntensity,
+    hybrid_keypoints_field,
+    own_deskew,
+)
 
 __all__ = ["EliotKissConfig", "EliotKissEstimator", "EliotKissICPConfig", "RefineConfig", "SAME_MINIMUM"]
 
@@ -171,6 +177,8 @@ class EliotKissICPConfig(KissICPConfig):
 
 class EliotKissConfig(EliotConfig):
     """ELiOT settings, KISS-ICP's (:class:`KissICPConfig`) and the start rule's."""
+
+    keypoints: int | None = hybrid_keypoints_field()
 
     batch_size: int = Field(
         4, ge=1,

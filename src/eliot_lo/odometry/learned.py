@@ -18,7 +18,8 @@ features, same pairs), and a frame is skipped in either mode by the same rules (
 estimator base's skip and error policy: e.g. a scan that the range crop empties).
 
 Choices the paper leaves open, all settings of :class:`EliotConfig`: the device, the point
-budget (default: the model's ``input.num_points``), the seed of a random point budget, the
+budget (default: the model's ``input.num_points``), the keypoints per scan (``keypoints``,
+default: the weights' ``set_abstraction.n_key``; :func:`eliot_lo.model.with_keypoints`), the seed of a random point budget, the
 scale of stored intensities for weights that take intensity (``intensity_scale``), and
 what happens after an unreadable frame (the network is given the last registered scan and
 the next one, i.e. it predicts the motion over the gap directly).
@@ -71,7 +72,9 @@ __all__ = [
     "EliotGicpConfig",
     "EliotGicpEstimator",
     "EliotPredictor",
+    "HYBRID_KEYPOINTS",
     "ReadsIntensity",
+    "hybrid_keypoints_field",
     "own_deskew",
     "SHIPPED_WEIGHTS",
     "auto_intensity_scale",
@@ -117,6 +120,10 @@ class EliotConfig(BaseModel):
     weights: Path = Field(..., description="exported weights (eliot export / save_weights)")
     device: str = Field("auto", description="'auto' (cuda when available), 'cpu', 'cuda', 'cuda:1', ...")
     num_points: int | None = Field(None, ge=1, description="point budget per scan; None: the model's")
+    keypoints: int | None = Field(None, ge=1, description=(
+        "keypoints per scan (the model's set_abstraction.n_key; no parameter depends on it, so "
+        "weights run with any count); None: the weights' own (the shipped: 1024). Fewer are faster and "
+        "less precise per pair: 512 is the count the shipped weights were trained with"))
     batch_size: int = Field(1, ge=1, description="scans per batch in the offline batched mode")
     seed: int = Field(0, description=(
         "seed of the point subsampling of weights with the random budget (frame k uses seed + k); "
@@ -154,12 +161,13 @@ class EliotPredictor:
         path = Path(cfg.weights)
         if not path.exists():
             raise EliotError("weights not found", path=path)
+        from eliot_lo.model import with_keypoints
         from eliot_lo.model.serialization import load_weights
 
         self.kept_freed_memory = keep_freed_memory() if cfg.keep_freed_memory else False
         set_torch_threads(cfg.num_threads)
         self.device = self._device(cfg.device)
-        self.model = load_weights(path)  # EliotError on a config that does not match the tensors
+        self.model = with_keypoints(load_weights(path), cfg.keypoints, path)  # EliotError on a bad config
         self.model.to(self.device).eval()
         self.model_cfg = self.model.config  # the ModelConfig it was built from
         self.num_points = int(cfg.num_points or self.model_cfg.input.num_points)
@@ -332,9 +340,23 @@ class EliotEstimator(ReadsIntensity, FrameToFrameEstimator):
         return {"method": self.name, **self.net.config()}
 
 
+#: keypoints of the network inside the hybrids (``eliot_gicp``, ``eliot_kiss``): its motion is
+#: only their registration's start, and the registration gives the precision; the count the
+#: shipped tensors were trained with, at 0.7x the pair time of their own 1024
+HYBRID_KEYPOINTS = 512
+
+
+def hybrid_keypoints_field():
+    """The hybrids' ``keypoints`` setting (:data:`HYBRID_KEYPOINTS` by default)."""
+    return Field(HYBRID_KEYPOINTS, ge=1, description=(
+        "keypoints per scan of the network, whose motion starts the registration (None: the weights' own; "
+        "the hybrids' measured figures are at 512, the count the shipped weights were trained with)"))
+
+
 class EliotGicpConfig(EliotConfig):
     """ELiOT settings plus the GICP refinement's (:class:`ClassicConfig`, registration GICP)."""
 
+    keypoints: int | None = hybrid_keypoints_field()
     gicp: ClassicConfig = Field(default_factory=lambda: ClassicConfig(registration="GICP"))
     constant_velocity_start: bool = Field(
         True, description="also run GICP from the constant-velocity guess (see the module docstring)"

@@ -424,7 +424,7 @@ def _check_resume_compatible(cfg: ExperimentConfig, ckpt_path: Path) -> None:
                          "(see the run's config.yaml)", path=ckpt_path)
 
 
-def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+def export_checkpoint(checkpoint: str | Path, out: str | Path, *, keypoints: int | None = None) -> Path:
     """Write the network of a training checkpoint as ``.safetensors`` (model config in the
     metadata, via :func:`eliot_lo.model.serialization.save_weights`) plus a ``.json`` beside it
     with the model config, the step and the checkpoint's validation metrics. Loading it back
@@ -435,9 +435,13 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     (:meth:`~eliot_lo.train.config.ExperimentConfig.inference_model_config`), because
     inference prepares scans from ``model.input``. Inference does not reproduce
     ``data.subsample`` (voxel / systematic); when it was used, a warning says so and the
-    ``.json`` records it under ``training_preprocessing``."""
+    ``.json`` records it under ``training_preprocessing``.
+
+    ``keypoints``: the exported network runs with this many keypoints per scan
+    (:func:`eliot_lo.model.with_keypoints`; the ``.json`` records the trained count under
+    ``trained_keypoints``); ``None``: the training run's."""
     from eliot_lo.io.atomic import atomic_write_text
-    from eliot_lo.model import build_model
+    from eliot_lo.model import build_model, with_keypoints
     from eliot_lo.model.config import ModelConfig
     from eliot_lo.model.serialization import save_weights
 
@@ -462,6 +466,9 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     if data_cfg.subsample != "none":
         log.warning("%s was trained on %s-subsampled scans (data.subsample); inference does not "
                     "subsample, so its input differs from the training input", checkpoint, data_cfg.subsample)
+    trained_keypoints = model_cfg.set_abstraction.n_key
+    model = with_keypoints(model, keypoints, checkpoint)
+    model_cfg = model.config
     path = save_weights(model, model_cfg, out)
     metrics = {}
     for cb_state in ckpt.get("callbacks", {}).values():
@@ -469,7 +476,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
             metrics["val/t_rel"] = float(cb_state["best_model_score"])
     info = {"model": model_cfg.model_dump(mode="json"), "checkpoint": str(checkpoint),
             "global_step": int(ckpt.get("global_step", 0)), "epoch": int(ckpt.get("epoch", 0)),
-            "metrics": metrics, "experiment": cfg_dict.get("name"),
+            "metrics": metrics, "experiment": cfg_dict.get("name"), "trained_keypoints": trained_keypoints,
             "training_preprocessing": data_cfg.model_dump(
                 mode="json", include={"num_points", "min_range", "max_range", "subsample", "voxel_size",
                                       "systematic_stride"})}

@@ -9,11 +9,15 @@
 # * validation on HDL-64 along KITTI 07 and a VLP-16 random drive (21).
 # * losses as sim_cpu_flow's, and the coarse pass supervised alike (w_init).
 # * one thread: one process per core is steadier on a shared 2-core machine.
+# * 512 keypoints (small_flow's; small_c2f runs 1024): half the step time on 2 cores. The
+#   exported file runs at small_c2f's count: `eliot export --keypoints 1024`.
 # * the sensor mount augmentation (augment.mount_*): the real HDL-32 pair of
 #   tests/data/small_gicp_pair sits ~2.3 m above its ground; without it the network keyed
 #   on the simulator's one mounting height.
 name: sim_any
-model: small_c2f             # eliot_lo/model/presets/small_c2f.yaml
+model:                       # eliot_lo/model/presets/small_c2f.yaml, trained at 512 keypoints
+  preset: small_c2f
+  set_abstraction: {n_key: 512}
 data:
   train_sequences: ["00", "01", "02", "03", "04", "05", "06", "11", "12", "13", "14", "15",
                     "16", "17", "18", "19", "20"]
