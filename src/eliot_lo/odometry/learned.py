@@ -19,10 +19,11 @@ estimator base's skip and error policy: e.g. a scan that the range crop empties)
 
 Choices the paper leaves open, all settings of :class:`EliotConfig`: the device, the point
 budget (default: the model's ``input.num_points``), the keypoints per scan (``keypoints``,
-default: the weights' ``set_abstraction.n_key``; :func:`eliot_lo.model.with_keypoints`), the seed of a random point budget, the
-scale of stored intensities for weights that take intensity (``intensity_scale``), and
-what happens after an unreadable frame (the network is given the last registered scan and
-the next one, i.e. it predicts the motion over the gap directly).
+default: the weights' ``set_abstraction.n_key``; :func:`eliot_lo.model.with_keypoints`),
+the seed of a random point budget, the scale of stored intensities for weights that take
+intensity (``intensity_scale``), and what happens after an unreadable frame (the network is
+given the last registered scan and the next one, i.e. it predicts the motion over the gap
+directly).
 
 Hybrid (:class:`EliotGicpEstimator`): ELiOT's ``T_{k-1}_k`` is the initial guess of a GICP
 refinement of scan ``k`` against scan ``k-1`` (small_gicp, the previous scan's preprocessed

@@ -11,8 +11,8 @@
 # * set_abstraction.n_key 1024 (Table I's count): the shipped tensors were trained at
 #   small_flow's 512 (the 2-core budget; the training presets pin it) and run at 1024, which
 #   no parameter depends on. Twice the keypoints give the weighted fit twice the
-#   correspondences: per-pair yaw noise on fast drives fell by a third and the fresh drives'
-#   pooled error from 1.95 / 1.20 to 1.30 / 0.86, at 1.4x the pair time
+#   correspondences: per-pair yaw noise fell by 12-38 % and the fresh drives' pooled error
+#   from 1.95 / 1.20 to 1.30 / 0.86, at 1.2-1.5x the frame time
 #   (benchmarks/results/2026-12-24-cpu2/keypoints.md). The eliot method's `keypoints`
 #   setting runs other counts.
 extends: small_flow
