@@ -105,6 +105,30 @@ def test_geometry_torch_equals_numpy_core(rng):
     )
 
 
+def test_geometry_torch_conversions_without_autograd_equal_the_torch_formulas(rng):
+    """Inference on the CPU takes the numpy twins of the conversions; with autograd the torch
+    formulas run: both give the same values, in the input's dtype."""
+    R = np.stack([G.axis_angle_to_matrix(v) for v in rng.normal(0, 1.5, (16, 3))])
+    R[0] = G.rot_z(np.pi)
+    T = torch.from_numpy(G.make_se3(R, rng.normal(0, 5, (16, 3))))
+    q = torch.from_numpy(rng.normal(size=(16, 4)))
+    t = torch.from_numpy(rng.normal(size=(16, 3)))
+    calls = [
+        lambda: GT.quat_to_matrix(q), lambda: GT.matrix_to_quat(T), lambda: GT.matrix_to_dual_quat(T),
+        lambda: GT.dual_quat_to_matrix(GT.matrix_to_dual_quat(T)),
+        lambda: GT.quat_translation_to_dual_quat(GT.quat_normalize(q), t),
+    ]  # fmt: skip
+    for call in calls:
+        with torch.enable_grad():
+            formula = call()
+        with torch.inference_mode():
+            twin = call()
+        assert twin.dtype == formula.dtype
+        torch.testing.assert_close(twin, formula, atol=1e-12, rtol=0)
+    with torch.inference_mode():
+        assert GT.quat_to_matrix(q.float()).dtype == torch.float32
+
+
 # --------------------------------------------------------------------------- network
 
 

@@ -87,6 +87,58 @@ def test_chunked_inference_equals_one_pass(flow_model, rng, monkeypatch):
         assert torch.equal(one[key], chunked[key]), key
 
 
+def test_inference_equals_the_training_computation(flow_model, rng):
+    """Without autograd the flow embedding splits its first layer, the pose fits run on their
+    numpy twins and every layer works in place: the same pose as the differentiable path up
+    to float rounding."""
+    p, q, _, _ = rigid_pairs(rng, 2, 512)
+    model = flow_model.eval()
+    with torch.inference_mode():
+        fast = model(p, q)
+    with torch.enable_grad():
+        slow = model(p, q)
+    torch.testing.assert_close(fast["dq"], slow["dq"].detach(), atol=1e-5, rtol=0)
+    torch.testing.assert_close(fast["q_hat"], slow["q_hat"].detach(), atol=1e-4, rtol=0)
+
+
+def test_pose_fits_equal_their_numpy_twins(rng):
+    from eliot_lo.core import fit
+    from eliot_lo.model.flow import horn_fit, point_to_plane_step
+
+    src = rng.normal(0, 10, (2, 300, 3))
+    R = np.stack([G.axis_angle_to_matrix(v) for v in rng.normal(0, 0.1, (2, 3))])
+    dst = src @ np.swapaxes(R, 1, 2) + rng.normal(0, 1, (2, 1, 3)) + rng.normal(0, 0.05, (2, 300, 3))
+    w = rng.uniform(0, 1, (2, 300))
+    n = rng.normal(size=(2, 300, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    args = [torch.from_numpy(a).requires_grad_() for a in (src, dst, w)]
+    T, dq = horn_fit(*args)
+    T_np, dq_np = fit.weighted_horn(src, dst, w)
+    np.testing.assert_allclose(T.detach().numpy(), T_np, atol=1e-12)
+    np.testing.assert_allclose(dq.detach().numpy(), dq_np, atol=1e-12)
+    for point_weight in (0.0, 0.05):
+        step = point_to_plane_step(T, args[0], args[1], torch.from_numpy(n), args[2], point_weight)
+        np.testing.assert_allclose(step.detach().numpy(), fit.point_to_plane_step(T_np, src, dst, n, w, point_weight),
+                                   atol=1e-12)  # fmt: skip
+        grads = torch.autograd.grad(step.sum(), args, retain_graph=True)  # the torch formulas carry it
+        assert all(torch.isfinite(g).all() and g.abs().sum() > 0 for g in grads)
+
+
+def test_point_to_plane_steps_converge_to_the_motion(rng):
+    from eliot_lo.core import fit
+
+    src = rng.normal(0, 10, (1, 400, 3))
+    T_true = G.make_se3(G.axis_angle_to_matrix(np.array([0.01, -0.02, 0.05])), np.array([1.0, -0.3, 0.1]))
+    dst = src @ T_true[:3, :3].T + T_true[:3, 3]
+    n = rng.normal(size=(1, 400, 3))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    T = np.eye(4)[None]
+    for _ in range(4):
+        T = fit.point_to_plane_step(T, src, dst, n, np.ones((1, 400)), 0.05)
+    np.testing.assert_allclose(T[0], T_true, atol=1e-9)
+    np.testing.assert_allclose(fit.cross(src[0], n[0]), np.cross(src[0], n[0]), atol=1e-12)
+
+
 def test_flow_model_fits_rigid_pairs(rng):
     """100 steps on 4 rigid pairs: the Kabsch pose comes within 2 cm (untrained: 18-35 cm)."""
     from eliot_lo.train.module import correspondence_loss

@@ -125,6 +125,22 @@ def test_ball_query_fast_paths_equal_reference(rng, n, m):
         assert torch.equal(a, c)
 
 
+@pytest.mark.parametrize("scale", [1.0, 80.0, 1000.0])
+@pytest.mark.parametrize("radius", [0.05, 0.75, 3.0])
+def test_ball_query_on_the_radius_equals_reference(rng, scale, radius):
+    """Points on the sphere of the radius (and one float step inside or outside), far from
+    the origin: the k-d tree path decides them by the reference's float32 test."""
+    ctr = rng.uniform(-0.5, 0.5, (1, 100, 3)).astype(np.float32) * scale
+    d = rng.normal(size=(1, 100, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    near = [ctr + (d * radius * f).astype(np.float32) for f in (1.0, 1.0 + 1e-7, 1.0 - 1e-7)]
+    pts = np.concatenate(near + [rng.uniform(-0.5, 0.5, (1, 300, 3)).astype(np.float32) * scale], axis=1)
+    pts = torch.from_numpy(pts[:, rng.permutation(pts.shape[1])])
+    ctr = torch.from_numpy(ctr)
+    for k in (2, 16):
+        assert torch.equal(S.ball_query(pts, ctr, radius, k), S.ball_query_reference(pts, ctr, radius, k))
+
+
 def test_ball_query_pads_with_first_hit(rng):
     xyz = torch.from_numpy(rng.uniform(-10, 10, (1, 40, 3)).astype(np.float32))
     idx = S.ball_query(xyz, xyz[:, :5], 0.01, 6)  # each ball holds only its centre

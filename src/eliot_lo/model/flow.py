@@ -43,9 +43,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
+from eliot_lo.core import fit as np_fit
 from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix, quat_translation_to_dual_quat
 from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
 
@@ -66,9 +68,10 @@ __all__ = [
 ]
 
 
-#: keypoints a :class:`FlowEmbedding` processes at a time in inference: 128 x 32 candidates
-#: x 64 channels of bf16 are 512 KiB, within one core's L2 cache on this machine's CPUs
-CHUNK = 128
+#: keypoints a :class:`FlowEmbedding` processes at a time in inference: 256 x 32 candidates
+#: x 64 channels of fp32 are 2 MiB a tensor, in the CPU's outer caches; the fastest of
+#: 32-1024 for 1024 keypoints on the 2-core EPYC of ``benchmarks/results`` (1 and 2 threads)
+CHUNK = 256
 
 
 class FlowEmbedding(nn.Module):
@@ -123,23 +126,33 @@ class FlowEmbedding(nn.Module):
         """``p``: where to look in Q's frame (P's keypoints, or where a first pose estimate
         puts them); ``q_hat`` and the offsets are relative to it.
 
-        Without autograd (inference) the keypoints are processed in chunks of
-        :attr:`chunk` rows: every keypoint's embedding depends on its own candidates only,
-        so the result is the same, and the ``[chunk, K, H]`` intermediates stay in the
-        CPU's cache instead of streaming a ``[M, K, H]`` tensor through memory per layer
-        (2-3x faster on the pair stage's largest tensors).
+        Without autograd (inference, :meth:`_embed_inference`) the keypoints are processed
+        in chunks of :attr:`chunk` rows: every keypoint's embedding depends on its own
+        candidates only, so the chunks give the result of one pass, and the
+        ``[chunk, K, H]`` intermediates stay in the CPU's cache instead of streaming a
+        ``[M, K, H]`` tensor through memory per layer (2-3x faster on the pair stage's
+        largest tensors).
         """
         idx, mask, offset = self._candidates(p, q_points)
         gp = self.proj_g(g)  # B x N x H: projected once per candidate point
         fp = self.proj_f(f)  # B x M x H
-        M, c = p.shape[1], self.chunk
-        if torch.is_grad_enabled() or c <= 0 or M <= c:
+        if torch.is_grad_enabled():
             return self._embed(p, fp, idx, mask, offset, gp)
+        # proj_x(q_j - p_i) = proj_x(q_j) - proj_x(p_i): the first layer's offset term split
+        # into a per-candidate-point and a per-keypoint part, so no [M, K, H] product is
+        # formed; in float32 under any autocast (coordinates of 30 m in bf16 are 0.1 m apart)
+        with torch.autocast(p.device.type, enabled=False):
+            wx = self.proj_x.weight.t().float()
+            gp = gp.float() + q_points.float() @ wx
+            fp = fp.float() - p.float() @ wx
+        M = p.shape[1]
+        c = M if self.chunk <= 0 else self.chunk
         parts = [
-            self._embed(p[:, a:a + c], fp[:, a:a + c], idx[:, a:a + c], mask[:, a:a + c], offset[:, a:a + c], gp)
+            self._embed_inference(p[:, a:a + c], fp[:, a:a + c], idx[:, a:a + c], mask[:, a:a + c],
+                                  offset[:, a:a + c], gp)
             for a in range(0, M, c)
         ]  # fmt: skip
-        return tuple(torch.cat(t, dim=1) for t in zip(*parts))
+        return parts[0] if len(parts) == 1 else tuple(torch.cat(t, dim=1) for t in zip(*parts))
 
     def _embed(
         self, p: Tensor, fp: Tensor, idx: Tensor, mask: Tensor, offset: Tensor, gp: Tensor
@@ -158,11 +171,35 @@ class FlowEmbedding(nn.Module):
         valid = mask.any(dim=-1)  # B x M
         e = torch.where(valid[..., None], e, torch.zeros_like(e))
         s = self.score((h + self.score_e(e)[:, :, None, :]).relu_())[..., 0]
+        return e, self._soft_match(s, mask, valid, offset, p), valid
+
+    @staticmethod
+    def _soft_match(s: Tensor, mask: Tensor, valid: Tensor, offset: Tensor, p: Tensor) -> Tensor:
+        """Scores ``s [B, M, K]`` -> the soft correspondences ``q_hat [B, M, 3]`` (float32)."""
         a = s.float().masked_fill(~mask, float("-inf"))
         a = torch.where(valid[..., None], a, torch.zeros_like(a)).softmax(dim=-1)  # B x M x K
         q_hat = (a[..., None] * offset.float()).sum(dim=2) + p.float()
-        q_hat = torch.where(valid[..., None], q_hat, p.float())
-        return e, q_hat, valid
+        return torch.where(valid[..., None], q_hat, p.float())
+
+    def _embed_inference(
+        self, p: Tensor, fpx: Tensor, idx: Tensor, mask: Tensor, offset: Tensor, gpx: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """:meth:`_embed` without autograd, from the first layer's split parts (``gpx``:
+        ``proj_g(g_j) + proj_x(q_j)`` per candidate point, ``fpx``: ``proj_f(f_i) -
+        proj_x(p_i)`` per keypoint; equal to :meth:`_embed`'s sum up to float rounding),
+        every layer in place on one ``[B, M, K, H]`` buffer at a time."""
+        B, M, K = idx.shape
+        x = gather_points(gpx, idx)  # B x M x K x H
+        x.add_(fpx[:, :, None, :]).relu_()
+        for layer in self.mlp:
+            if isinstance(layer, nn.Linear):
+                x = torch.addmm(layer.bias, x.reshape(-1, layer.in_features), layer.weight.t())
+                x = x.view(B, M, K, layer.out_features).relu_()
+        valid = mask.any(dim=-1)  # B x M
+        e = torch.where(valid[..., None], x.amax(dim=2), 0.0)
+        x.add_(self.score_e(e)[:, :, None, :]).relu_()
+        s = (x.reshape(-1, x.shape[-1]) @ self.score.weight[0]).view(B, M, K) + self.score.bias
+        return e, self._soft_match(s, mask, valid, offset, p), valid
 
 
 def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Tensor:
@@ -175,33 +212,49 @@ def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Ten
     return horn_fit(src, dst, w, eps)[0]
 
 
+def _numpy_fit(*xs: Tensor) -> bool:
+    """Whether a pose fit of ``xs`` runs on its numpy twin (:mod:`eliot_lo.core.fit`): no
+    autograd, all on the CPU. A fit is some forty operations on arrays of a thousand
+    correspondences, and numpy's cost per operation is a fraction of torch's."""
+    return not torch.is_grad_enabled() and all(x.device.type == "cpu" for x in xs)
+
+
+def _np(x: Tensor) -> np.ndarray:
+    return x.detach().to(torch.float64).numpy()
+
+
+#: :data:`eliot_lo.core.fit.HORN_MAP` as a tensor
+HORN_MAP = torch.from_numpy(np_fit.HORN_MAP)
+#: :data:`eliot_lo.core.fit.SKEW_MAP` as a tensor
+SKEW_MAP = torch.from_numpy(np_fit.SKEW_MAP)
+
+
+def skew(v: Tensor) -> Tensor:
+    """Cross-product matrices ``[..., 3, 3]`` of vectors ``v [..., 3]`` (``skew(v) x = v x x``)."""
+    return (v @ SKEW_MAP.to(v)).view(v.shape[:-1] + (3, 3))
+
+
 def horn_fit(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> tuple[Tensor, Tensor]:
     """:func:`weighted_horn` -> ``(T [B, 4, 4], dq [B, 8])``, the dual quaternion from the
-    fit's own rotation quaternion (no conversion back from ``R``)."""
+    fit's own rotation quaternion (no conversion back from ``R``). Without autograd on the
+    CPU: its numpy twin, :func:`eliot_lo.core.fit.weighted_horn`."""
+    if _numpy_fit(src, dst, w):
+        T, dq = np_fit.weighted_horn(_np(src), _np(dst), _np(w), eps)
+        return torch.from_numpy(T), torch.from_numpy(dq)
     src, dst, w = src.double(), dst.double(), w.double()
-    wn = w / w.sum(dim=1, keepdim=True).clamp_min(eps)
-    cs = (wn[..., None] * src).sum(dim=1)  # B x 3
-    cd = (wn[..., None] * dst).sum(dim=1)
-    a, b = src - cs[:, None], dst - cd[:, None]
-    S = torch.einsum("bm,bmi,bmj->bij", wn, a, b)  # S_ij = sum w a_i b_j
-    sxx, sxy, sxz = S[:, 0, 0], S[:, 0, 1], S[:, 0, 2]
-    syx, syy, syz = S[:, 1, 0], S[:, 1, 1], S[:, 1, 2]
-    szx, szy, szz = S[:, 2, 0], S[:, 2, 1], S[:, 2, 2]
-    N = torch.stack([
-        torch.stack([sxx + syy + szz, syz - szy, szx - sxz, sxy - syx], -1),
-        torch.stack([syz - szy, sxx - syy - szz, sxy + syx, szx + sxz], -1),
-        torch.stack([szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy], -1),
-        torch.stack([sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz], -1),
-    ], dim=-2)  # fmt: skip
+    wn = (w / w.sum(dim=1, keepdim=True).clamp_min(eps))[..., None]  # B x M x 1
+    cs = (wn * src).sum(dim=1)  # B x 3
+    cd = (wn * dst).sum(dim=1)
+    S = ((src - cs[:, None]) * wn).transpose(1, 2) @ (dst - cd[:, None])  # S_ij = sum w a_i b_j
+    N = (S.reshape(-1, 9) @ HORN_MAP.to(S)).view(-1, 4, 4)
     _, vecs = torch.linalg.eigh(N)
     q = vecs[..., -1]  # (w, x, y, z) of the rotation src -> dst
     q = torch.where(q[:, :1] < 0, -q, q)
     R = quat_to_matrix(q)
     t = cd - (R @ cs[..., None])[..., 0]
-    T = torch.zeros(src.shape[0], 4, 4, dtype=src.dtype, device=src.device)
+    T = torch.eye(4, dtype=src.dtype, device=src.device).repeat(src.shape[0], 1, 1)
     T[:, :3, :3] = R
     T[:, :3, 3] = t
-    T[:, 3, 3] = 1.0
     return T, quat_translation_to_dual_quat(q, t)
 
 
@@ -392,57 +445,43 @@ def local_normals(xyz: Tensor, centers: Tensor, k: int = 16, neighbours: Tensor 
     return torch.cat([evecs[..., 0], planarity[..., None]], dim=-1).to(xyz.dtype)
 
 
-def _skew(v: Tensor) -> Tensor:
-    z = torch.zeros_like(v[..., 0])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return torch.stack([
-        torch.stack([z, -w, y], -1), torch.stack([w, z, -x], -1), torch.stack([-y, x, z], -1),
-    ], dim=-2)  # fmt: skip
-
-
-def _rodrigues(omega: Tensor) -> Tensor:
-    theta = omega.norm(dim=-1, keepdim=True)[..., None]  # B x 1 x 1
-    K = _skew(omega)
-    small = theta < 1e-8
-    safe = torch.where(small, torch.ones_like(theta), theta)
-    a = torch.where(small, torch.ones_like(theta), torch.sin(safe) / safe)
-    b = torch.where(small, 0.5 * torch.ones_like(theta), (1 - torch.cos(safe)) / (safe * safe))
-    eye = torch.eye(3, dtype=omega.dtype, device=omega.device).expand_as(K)
-    return eye + a * K + b * (K @ K)
-
-
 def point_to_plane_step(
     T: Tensor, src: Tensor, dst: Tensor, normals: Tensor, w: Tensor, point_weight: float
 ) -> Tensor:
     """One Gauss-Newton step on ``sum_i w_i [(n_i . r_i)^2 + point_weight |r_i|^2]``,
     ``r_i = T src_i - dst_i`` (all float64; ``T [B, 4, 4]``, ``src`` / ``dst`` / ``normals``
-    ``[B, M, 3]``, ``w [B, M]``), with a left update ``T <- exp(xi) T``."""
+    ``[B, M, 3]``, ``w [B, M]``), with a left update ``T <- exp(xi) T``: ``R <- exp(omega) R``,
+    ``t <- exp(omega) t + v`` for ``xi = (omega, v)``. The formulas of its numpy twin,
+    :func:`eliot_lo.core.fit.point_to_plane_step`, which it calls without autograd on the CPU.
+    """
+    if _numpy_fit(T, src, dst, normals, w):
+        out = np_fit.point_to_plane_step(_np(T), _np(src), _np(dst), _np(normals), _np(w), point_weight)
+        return torch.from_numpy(out)
     R, t = T[:, :3, :3], T[:, :3, 3]
-    y = src @ R.transpose(1, 2) + t[:, None]  # B x M x 3
+    y = torch.baddbmm(t[:, None, :], src, R.transpose(1, 2))  # B x M x 3
     r = y - dst
-    wn = w / w.sum(dim=1, keepdim=True).clamp_min(1e-12)
     n = normals
+    wn = (w / w.sum(dim=1, keepdim=True).clamp_min(1e-12))[..., None]  # B x M x 1
     J = torch.cat([torch.cross(y, n, dim=-1), n], dim=-1)  # B x M x 6: d(n.r)/d(omega, v)
-    e = (n * r).sum(-1)  # B x M
-    A = torch.einsum("bm,bmi,bmj->bij", wn, J, J)
-    g = torch.einsum("bm,bmi,bm->bi", wn, J, e)
+    Jw = (J * wn).transpose(1, 2)  # B x 6 x M
+    A = Jw @ J
+    g = (Jw @ (n * r).sum(-1, keepdim=True))[..., 0]  # B x 6
+    eye3 = torch.eye(3, dtype=y.dtype, device=y.device)
     if point_weight > 0:
         # point-to-point term, d r / d(omega, v) = [-[y]x, I]: its normal equations in closed
         # form from weighted moments (sum_m of the 3x6 Jacobians' products, without them)
-        eye = torch.eye(3, dtype=y.dtype, device=y.device)
-        wy = (wn[..., None] * y).sum(1)  # B x 3
-        yy = torch.einsum("bm,bmi,bmj->bij", wn, y, y)
-        s2 = (wn * (y * y).sum(-1)).sum(1)[:, None, None]
-        Sy = _skew(wy)
-        top = torch.cat([s2 * eye - yy, Sy], dim=-1)
-        bottom = torch.cat([-Sy, wn.sum(1)[:, None, None] * eye], dim=-1)
+        wy = (wn * y).sum(1)  # B x 3
+        yy = (wn * y).transpose(1, 2) @ y  # B x 3 x 3
+        s2 = yy.diagonal(dim1=-2, dim2=-1).sum(-1)[:, None, None]
+        Sy = skew(wy)
+        top = torch.cat([s2 * eye3 - yy, Sy], dim=-1)
+        bottom = torch.cat([-Sy, wn.sum(1)[:, :, None] * eye3], dim=-1)
         A = A + point_weight * torch.cat([top, bottom], dim=-2)
-        gp = torch.cat([(wn[..., None] * torch.cross(y, r, dim=-1)).sum(1), (wn[..., None] * r).sum(1)], dim=-1)
-        g = g + point_weight * gp
+        g = g + point_weight * torch.cat([(wn * torch.cross(y, r, dim=-1)).sum(1), (wn * r).sum(1)], dim=-1)
     damp = 1e-9 * A.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-12)[:, None, None]
     A = A + damp * torch.eye(6, dtype=A.dtype, device=A.device)
     xi = -torch.linalg.solve(A, g[..., None])[..., 0]  # B x 6
-    Rd = _rodrigues(xi[:, :3])
+    Rd = torch.linalg.matrix_exp(skew(xi[:, :3]))
     out = T.clone()
     out[:, :3, :3] = Rd @ R
     out[:, :3, 3] = (Rd @ t[..., None])[..., 0] + xi[:, 3:]

@@ -250,32 +250,46 @@ def _ball_query_kdtree(
 
     pts_all = xyz.detach().to(torch.float32).numpy()
     ctr_all = centers.detach().to(torch.float32).numpy()
-    B, N, _ = pts_all.shape
-    M = ctr_all.shape[1]
-    r_search = max(radii) * (1.0 + 1e-4) + 1e-6  # float64 search, superset of the float32 test
-    outs = [np.empty((B, M, k), dtype=np.int64) for k in nsamples]
-    for b in range(B):
-        pts, ctr = pts_all[b], ctr_all[b]
-        # all (centre, point) pairs within r_search as flat arrays (no per-centre Python
-        # lists: ~40 % faster than query_ball_point for 512 centres), sorted by centre, then
-        # by point index
-        pairs = cKDTree(ctr).sparse_distance_matrix(cKDTree(pts), r_search, output_type="ndarray")
-        key = np.sort(pairs["i"].astype(np.int64) * N + pairs["j"])
-        row = key // N
-        flat = key - row * N
-        d2 = _squared_distance_np(pts[flat], ctr[row])
-        for j, (r, k) in enumerate(zip(radii, nsamples)):
-            keep = d2 < _r2(r)
-            f, rw = flat[keep], row[keep]
-            n_in = np.bincount(rw, minlength=M)
-            start = np.concatenate([[0], np.cumsum(n_in)[:-1]])
-            rank = np.arange(len(f)) - start[rw]
-            sel = rank < k
-            out = np.full((M, k), -1, dtype=np.int64)
-            out[rw[sel], rank[sel]] = f[sel]
-            first = np.where(out[:, :1] < 0, 0, out[:, :1])
-            outs[j][b] = np.where(out < 0, first, out)
-    return [torch.from_numpy(o) for o in outs]
+    # float32 rounding of a distance: ~1e-7 of it, plus that of the coordinate differences
+    # (an ulp of the largest coordinate, ~1.2e-7 of it); the tolerances of _ball_rows are 8x that
+    scale = max(1.0, float(np.abs(pts_all).max(initial=0.0)), float(np.abs(ctr_all).max(initial=0.0)))
+    rows = [_ball_rows(cKDTree(pts), pts, ctr, radii, nsamples, scale) for pts, ctr in zip(pts_all, ctr_all)]
+    return [torch.from_numpy(np.stack(per_radius)) for per_radius in zip(*rows)]
+
+
+def _ball_rows(tree, pts: np.ndarray, ctr: np.ndarray, radii: Sequence[float], nsamples: Sequence[int],
+               scale: float) -> list[np.ndarray]:  # fmt: skip
+    """The ball query of centres ``ctr (M, 3)`` in the points ``pts (N, 3)`` of the k-d tree
+    ``tree`` -> one ``(M, nsample_j)`` array per radius (coordinates up to ``scale``)."""
+    from scipy.spatial import cKDTree
+
+    N, M = len(pts), len(ctr)
+    r_search = max(radii) * (1.0 + 1e-4) + 2e-6 * scale  # float64 search, superset of the float32 test
+    # all (centre, point) pairs within r_search as flat arrays (no per-centre Python lists:
+    # ~40 % faster than query_ball_point for 512 centres) with their float64 distances
+    pairs = cKDTree(ctr).sparse_distance_matrix(tree, r_search, output_type="ndarray")
+    i_all, j_all, dist = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64), pairs["v"]
+    outs = []
+    for r, k in zip(radii, nsamples):
+        # the float32 test decides only near the radius, within its rounding (x8): inside or
+        # outside is certain from the float64 distance everywhere else
+        tol = 1e-6 * r + 1e-6 * scale
+        keep = dist < r - tol
+        band = np.flatnonzero(~keep & (dist < r + tol))
+        if len(band):
+            keep[band] = _squared_distance_np(pts[j_all[band]], ctr[i_all[band]]) < _r2(r)
+        key = np.sort(i_all[keep] * N + j_all[keep])  # by centre, then by point index
+        rw = key // N
+        f = key - rw * N
+        n_in = np.bincount(rw, minlength=M)
+        start = np.concatenate([[0], np.cumsum(n_in)[:-1]])
+        rank = np.arange(len(f)) - start[rw]
+        sel = rank < k
+        out = np.full((M, k), -1, dtype=np.int64)
+        out[rw[sel], rank[sel]] = f[sel]
+        first = np.where(out[:, :1] < 0, 0, out[:, :1])
+        outs.append(np.where(out < 0, first, out))
+    return outs
 
 
 @torch.no_grad()

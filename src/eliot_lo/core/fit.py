@@ -1,0 +1,128 @@
+"""Weighted rigid fits of correspondences in numpy (float64), for batches of small problems.
+
+The numpy twins of the network's differentiable pose fits
+(:func:`eliot_lo.model.flow.horn_fit`, :func:`eliot_lo.model.flow.point_to_plane_step`):
+the same formulas, tested equal. The network calls them in inference on the CPU, where a
+fit over a thousand correspondences is some forty array operations and numpy's cost per
+operation is a fraction of torch's.
+
+Shapes: ``B`` problems of ``M`` correspondences; ``src`` / ``dst`` / ``normals`` ``(B, M, 3)``,
+weights ``w`` ``(B, M)`` (non-negative; only their ratios matter), transforms ``(B, 4, 4)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eliot_lo.core.geometry import quat_multiply, quat_to_matrix
+
+__all__ = ["HORN_MAP", "SKEW_MAP", "cross", "point_to_plane_step", "skew", "weighted_horn"]
+
+
+def _horn_map() -> np.ndarray:
+    """The ``(9, 16)`` map of a flattened correlation matrix ``S`` (row-major ``sxx, sxy,
+    ..., szz``) to Horn's symmetric 4x4 matrix ``N``, flattened."""
+    terms = {  # (row, column) of the upper triangle -> (sign, index into S)
+        (0, 0): ((1, 0), (1, 4), (1, 8)), (0, 1): ((1, 5), (-1, 7)), (0, 2): ((1, 6), (-1, 2)),
+        (0, 3): ((1, 1), (-1, 3)), (1, 1): ((1, 0), (-1, 4), (-1, 8)), (1, 2): ((1, 1), (1, 3)),
+        (1, 3): ((1, 6), (1, 2)), (2, 2): ((-1, 0), (1, 4), (-1, 8)), (2, 3): ((1, 5), (1, 7)),
+        (3, 3): ((-1, 0), (-1, 4), (1, 8)),
+    }  # fmt: skip
+    H = np.zeros((9, 4, 4))
+    for (i, j), entries in terms.items():
+        for sign, k in entries:
+            H[k, i, j] = H[k, j, i] = sign
+    return H.reshape(9, 16)
+
+
+#: Horn's 4x4 matrix from the flattened correlation: ``N.flatten() = S.flatten() @ HORN_MAP``
+HORN_MAP = _horn_map()
+
+
+#: ``skew(v).reshape(..., 9) = v @ SKEW_MAP``
+SKEW_MAP = np.zeros((3, 9))
+for _k, _i, _sign in ((2, 1, -1.0), (1, 2, 1.0), (2, 3, 1.0), (0, 5, -1.0), (1, 6, -1.0), (0, 7, 1.0)):
+    SKEW_MAP[_k, _i] = _sign
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``skew(v) @ x = v x x``."""
+    v = np.asarray(v, dtype=np.float64)
+    return (v @ SKEW_MAP).reshape(v.shape[:-1] + (3, 3))
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` over the last axis (size 3): ``np.cross``'s values at a fraction of its
+    overhead for the arrays of a fit."""
+    a1, a2, a3 = np.moveaxis(a, -1, 0)
+    b1, b2, b3 = np.moveaxis(b, -1, 0)
+    return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
+
+
+def weighted_horn(src: np.ndarray, dst: np.ndarray, w: np.ndarray, eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """``(T (B, 4, 4), dq (B, 8))`` minimising ``sum_i w_i |R src_i + t - dst_i|^2`` by Horn's
+    closed form (J. Opt. Soc. Am. A, 1987): the rotation quaternion is the eigenvector of the
+    largest eigenvalue of the symmetric 4x4 matrix ``N`` of the weighted correlation; ``dq``
+    is the dual quaternion of that quaternion (``w >= 0``) and ``t``."""
+    src, dst, w = (np.asarray(a, dtype=np.float64) for a in (src, dst, w))
+    wn = (w / np.maximum(w.sum(axis=1, keepdims=True), eps))[..., None]  # B x M x 1
+    cs, cd = (wn * src).sum(axis=1), (wn * dst).sum(axis=1)  # B x 3
+    S = np.swapaxes((src - cs[:, None]) * wn, 1, 2) @ (dst - cd[:, None])  # S_ij = sum w a_i b_j
+    N = (S.reshape(-1, 9) @ HORN_MAP).reshape(-1, 4, 4)
+    q = np.linalg.eigh(N)[1][..., -1]  # (w, x, y, z) of the rotation src -> dst
+    q = np.where(q[:, :1] < 0, -q, q)
+    R = quat_to_matrix(q)
+    t = cd - (R @ cs[..., None])[..., 0]
+    T = np.tile(np.eye(4), (len(q), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R, t
+    tq = np.concatenate([np.zeros((len(t), 1)), t], axis=-1)
+    return T, np.concatenate([q, 0.5 * quat_multiply(tq, q)], axis=-1)
+
+
+def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals: np.ndarray, w: np.ndarray,
+                        point_weight: float) -> np.ndarray:  # fmt: skip
+    """One Gauss-Newton step on ``sum_i w_i [(n_i . r_i)^2 + point_weight |r_i|^2]``,
+    ``r_i = T src_i - dst_i``, with the left update ``R <- exp(omega) R``, ``t <- exp(omega) t
+    + v`` for the step ``xi = (omega, v)``; a damping of 1e-9 of the normal matrix's trace
+    keeps it invertible where no correspondence constrains a direction.
+
+    The point-to-plane rows have the Jacobian ``[y_i x n_i, n_i]`` (``y_i = T src_i``); the
+    point-to-point term's normal equations (Jacobian ``[-[y_i]x, I]``) are summed in closed
+    form from the weighted moments of ``y``, without a Jacobian per point.
+    """
+    T, src, dst, n, w = (np.asarray(a, dtype=np.float64) for a in (T, src, dst, normals, w))
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    y = src @ np.swapaxes(R, 1, 2) + t[:, None]  # B x M x 3
+    r = y - dst
+    wn = (w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12))[..., None]  # B x M x 1
+    J = np.concatenate([cross(y, n), n], axis=-1)  # B x M x 6: d(n.r)/d(omega, v)
+    Jw = np.swapaxes(J * wn, 1, 2)  # B x 6 x M
+    A = Jw @ J
+    g = (Jw @ (n * r).sum(-1, keepdims=True))[..., 0]  # B x 6
+    if point_weight > 0:
+        wy = (wn * y).sum(axis=1)  # B x 3
+        yy = np.swapaxes(wn * y, 1, 2) @ y  # B x 3 x 3
+        s2 = np.trace(yy, axis1=1, axis2=2)[:, None, None]
+        Sy = skew(wy)
+        top = np.concatenate([s2 * np.eye(3) - yy, Sy], axis=-1)
+        bottom = np.concatenate([-Sy, wn.sum(axis=1)[:, :, None] * np.eye(3)], axis=-1)
+        A = A + point_weight * np.concatenate([top, bottom], axis=-2)
+        g = g + point_weight * np.concatenate([(wn * cross(y, r)).sum(axis=1), (wn * r).sum(axis=1)], axis=-1)
+    A = A + 1e-9 * np.maximum(np.trace(A, axis1=1, axis2=2), 1e-12)[:, None, None] * np.eye(6)
+    xi = -np.linalg.solve(A, g[..., None])[..., 0]  # B x 6
+    Rd = _so3_exp(xi[:, :3])
+    out = T.copy()
+    out[:, :3, :3] = Rd @ R
+    out[:, :3, 3] = (Rd @ t[..., None])[..., 0] + xi[:, 3:]
+    return out
+
+
+def _so3_exp(omega: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``exp([omega]x)`` (Rodrigues; the series near zero)."""
+    theta = np.linalg.norm(omega, axis=-1)[:, None, None]
+    K = skew(omega)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    return np.eye(3) + a * K + b * (K @ K)
