@@ -69,7 +69,7 @@ def test_flow_cached_sequential_path_equals_uncached(flow_model, rng):
 
 def test_chunked_inference_equals_one_pass(flow_model, rng, monkeypatch):
     """Inference groups centres and flow keypoints a chunk at a time (for the cache):
-    the result must be exactly that of one pass over all of them, as training computes it."""
+    the result must be exactly that of one pass over all of them."""
     p, q, _, _ = rigid_pairs(rng, 2, 512)
     model = flow_model.eval()
     flows = [m for m in model.modules() if type(m).__name__ == "FlowEmbedding"]

@@ -69,8 +69,9 @@ __all__ = [
 
 
 #: keypoints a :class:`FlowEmbedding` processes at a time in inference: 256 x 32 candidates
-#: x 64 channels of fp32 are 2 MiB a tensor, in the CPU's outer caches; the fastest of
-#: 32-1024 for 1024 keypoints on the 2-core EPYC of ``benchmarks/results`` (1 and 2 threads)
+#: x 64 channels of fp32 are 2 MiB a tensor. Of 32-1024, 256 was the fastest for 1024
+#: keypoints alone on a 2-core AVX2 EPYC (1 and 2 threads); within a whole streamed frame
+#: 64-1024 were alike there
 CHUNK = 256
 
 
