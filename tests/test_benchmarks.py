@@ -84,3 +84,26 @@ def test_compare_results_passes_equal_figures_and_catches_a_changed_one(monkeypa
     (after / "odometry.json").write_text(json.dumps({"sequences": [{"sequence": "07", "t_rel": 1.2500001, "ms_per_frame": 10.0}]}))
     assert _run(monkeypatch, script, str(before), str(after)) == 1
     assert "sequences[07].t_rel: 1.25 -> 1.2500001" in capsys.readouterr().out
+
+
+def test_the_stream_benchmark_times_parts_that_exist_and_puts_them_back(monkeypatch):
+    """``bench_stream.py --parts`` wraps every part it names and restores each afterwards."""
+    import collections
+    import importlib
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    bench = importlib.import_module("bench_stream")
+
+    def resolve(module: str, path: str):
+        owner = importlib.import_module(module)
+        *outer, name = path.split(".")
+        for attr in outer:
+            owner = getattr(owner, attr)
+        return getattr(owner, name)
+
+    before = [resolve(m, p) for m, p, _ in bench.PARTS]
+    totals = collections.defaultdict(float)
+    with bench.timed_parts(totals):
+        inside = [resolve(m, p) for m, p, _ in bench.PARTS]
+        assert all(a is not b for a, b in zip(before, inside))
+    assert [resolve(m, p) for m, p, _ in bench.PARTS] == before
