@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eliot_lo.core.geometry import quat_multiply, quat_to_matrix
+from eliot_lo.core.geometry import axis_angle_to_matrix, quat_to_matrix, quat_translation_to_dual_quat
 
 __all__ = ["HORN_MAP", "SKEW_MAP", "cross", "point_to_plane_step", "skew", "weighted_horn"]
 
@@ -75,8 +75,7 @@ def weighted_horn(src: np.ndarray, dst: np.ndarray, w: np.ndarray, eps: float = 
     t = cd - (R @ cs[..., None])[..., 0]
     T = np.tile(np.eye(4), (len(q), 1, 1))
     T[:, :3, :3], T[:, :3, 3] = R, t
-    tq = np.concatenate([np.zeros((len(t), 1)), t], axis=-1)
-    return T, np.concatenate([q, 0.5 * quat_multiply(tq, q)], axis=-1)
+    return T, quat_translation_to_dual_quat(q, t)
 
 
 def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals: np.ndarray, w: np.ndarray,
@@ -110,19 +109,9 @@ def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals
         g = g + point_weight * np.concatenate([(wn * cross(y, r)).sum(axis=1), (wn * r).sum(axis=1)], axis=-1)
     A = A + 1e-9 * np.maximum(np.trace(A, axis1=1, axis2=2), 1e-12)[:, None, None] * np.eye(6)
     xi = -np.linalg.solve(A, g[..., None])[..., 0]  # B x 6
-    Rd = _so3_exp(xi[:, :3])
+    Rd = axis_angle_to_matrix(xi[:, :3])
     out = T.copy()
     out[:, :3, :3] = Rd @ R
     out[:, :3, 3] = (Rd @ t[..., None])[..., 0] + xi[:, 3:]
     return out
 
-
-def _so3_exp(omega: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``exp([omega]x)`` (Rodrigues; the series near zero)."""
-    theta = np.linalg.norm(omega, axis=-1)[:, None, None]
-    K = skew(omega)
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    return np.eye(3) + a * K + b * (K @ K)

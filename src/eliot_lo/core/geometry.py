@@ -49,6 +49,7 @@ __all__ = [
     "dual_quat_normalize",
     "dual_quat_canonical",
     "matrix_to_dual_quat",
+    "quat_translation_to_dual_quat",
     "dual_quat_to_matrix",
     "dual_quat_translation",
 ]
@@ -397,11 +398,15 @@ def dual_quat_normalize(dq: np.ndarray, eps: float = 1e-6) -> np.ndarray:
 def matrix_to_dual_quat(T: np.ndarray) -> np.ndarray:
     """Rigid transforms ``(..., 4, 4)`` -> canonical unit dual quaternions ``(..., 8)``."""
     T = np.asarray(T, dtype=np.float64)
-    qr = matrix_to_quat(T[..., :3, :3])
-    t = T[..., :3, 3]
+    return quat_translation_to_dual_quat(matrix_to_quat(T[..., :3, :3]), T[..., :3, 3])
+
+
+def quat_translation_to_dual_quat(qr: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """A unit rotation quaternion ``(..., 4)`` (``w >= 0``) and a translation ``(..., 3)``
+    -> the dual quaternion ``(..., 8)`` of "rotate, then translate": ``qd = 0.5 (0, t) qr``."""
+    qr, t = np.asarray(qr, dtype=np.float64), np.asarray(t, dtype=np.float64)
     tq = np.concatenate([np.zeros(t.shape[:-1] + (1,)), t], axis=-1)
-    qd = 0.5 * quat_multiply(tq, qr)
-    return np.concatenate([qr, qd], axis=-1)
+    return np.concatenate([qr, 0.5 * quat_multiply(tq, qr)], axis=-1)
 
 
 def dual_quat_translation(dq: np.ndarray) -> np.ndarray:

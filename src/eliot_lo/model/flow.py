@@ -43,12 +43,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
 from eliot_lo.core import fit as np_fit
-from eliot_lo.model.geometry_torch import matrix_to_dual_quat, quat_to_matrix, quat_translation_to_dual_quat
+from eliot_lo.model.geometry_torch import (
+    matrix_to_dual_quat, on_numpy_twin, quat_to_matrix, quat_translation_to_dual_quat, to_numpy64,
+)  # fmt: skip
 from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
 
 __all__ = [
@@ -213,17 +214,6 @@ def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Ten
     return horn_fit(src, dst, w, eps)[0]
 
 
-def _numpy_fit(*xs: Tensor) -> bool:
-    """Whether a pose fit of ``xs`` runs on its numpy twin (:mod:`eliot_lo.core.fit`): no
-    autograd, all on the CPU. A fit is some forty operations on arrays of a thousand
-    correspondences, and numpy's cost per operation is a fraction of torch's."""
-    return not torch.is_grad_enabled() and all(x.device.type == "cpu" for x in xs)
-
-
-def _np(x: Tensor) -> np.ndarray:
-    return x.detach().to(torch.float64).numpy()
-
-
 #: :data:`eliot_lo.core.fit.HORN_MAP` as a tensor
 HORN_MAP = torch.from_numpy(np_fit.HORN_MAP)
 #: :data:`eliot_lo.core.fit.SKEW_MAP` as a tensor
@@ -239,8 +229,8 @@ def horn_fit(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> tuple[Te
     """:func:`weighted_horn` -> ``(T [B, 4, 4], dq [B, 8])``, the dual quaternion from the
     fit's own rotation quaternion (no conversion back from ``R``). Without autograd on the
     CPU: its numpy twin, :func:`eliot_lo.core.fit.weighted_horn`."""
-    if _numpy_fit(src, dst, w):
-        T, dq = np_fit.weighted_horn(_np(src), _np(dst), _np(w), eps)
+    if on_numpy_twin(src, dst, w):
+        T, dq = np_fit.weighted_horn(to_numpy64(src), to_numpy64(dst), to_numpy64(w), eps)
         return torch.from_numpy(T), torch.from_numpy(dq)
     src, dst, w = src.double(), dst.double(), w.double()
     wn = (w / w.sum(dim=1, keepdim=True).clamp_min(eps))[..., None]  # B x M x 1
@@ -455,8 +445,9 @@ def point_to_plane_step(
     ``t <- exp(omega) t + v`` for ``xi = (omega, v)``. The formulas of its numpy twin,
     :func:`eliot_lo.core.fit.point_to_plane_step`, which it calls without autograd on the CPU.
     """
-    if _numpy_fit(T, src, dst, normals, w):
-        out = np_fit.point_to_plane_step(_np(T), _np(src), _np(dst), _np(normals), _np(w), point_weight)
+    if on_numpy_twin(T, src, dst, normals, w):
+        arrays = (to_numpy64(a) for a in (T, src, dst, normals, w))
+        out = np_fit.point_to_plane_step(*arrays, point_weight)
         return torch.from_numpy(out)
     R, t = T[:, :3, :3], T[:, :3, 3]
     y = torch.baddbmm(t[:, None, :], src, R.transpose(1, 2))  # B x M x 3

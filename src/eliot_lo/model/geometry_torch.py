@@ -40,12 +40,14 @@ __all__ = [
 _EPS = 1e-12
 
 
-def _numpy_twin(*xs: Tensor) -> bool:
-    """Whether a conversion of ``xs`` runs on its numpy twin: no autograd, all on the CPU."""
+def on_numpy_twin(*xs: Tensor) -> bool:
+    """Whether a computation on ``xs`` runs on its numpy twin: no autograd, all on the CPU
+    (these conversions, and the pose fits of :mod:`eliot_lo.model.flow`)."""
     return not torch.is_grad_enabled() and all(x.device.type == "cpu" for x in xs)
 
 
-def _np(x: Tensor) -> np.ndarray:
+def to_numpy64(x: Tensor) -> np.ndarray:
+    """``x`` as a float64 numpy array, for a numpy twin."""
     return x.detach().to(torch.float64).numpy()
 
 
@@ -93,8 +95,8 @@ def quat_normalize(q: Tensor) -> Tensor:
 
 def quat_to_matrix(q: Tensor) -> Tensor:
     """Quaternions -> rotation matrices ``(..., 3, 3)`` (normalises first)."""
-    if _numpy_twin(q):
-        return _from_numpy(np_geometry.quat_to_matrix(_np(q)), q)
+    if on_numpy_twin(q):
+        return _from_numpy(np_geometry.quat_to_matrix(to_numpy64(q)), q)
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(_EPS)
     w, x, y, z = q.unbind(-1)
     rows = [
@@ -112,8 +114,8 @@ def matrix_to_quat(R: Tensor) -> Tensor:
     recovered from the diagonal first, so every angle (including 180 degrees) is accurate.
     """
     R = R[..., :3, :3]
-    if _numpy_twin(R):
-        return _from_numpy(np_geometry.matrix_to_quat(_np(R)), R)
+    if on_numpy_twin(R):
+        return _from_numpy(np_geometry.matrix_to_quat(to_numpy64(R)), R)
     m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
     cand = torch.stack(
         [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22],
@@ -182,18 +184,16 @@ def dual_quat_normalize(dq: Tensor, eps: float = 1e-6) -> Tensor:
 
 def matrix_to_dual_quat(T: Tensor) -> Tensor:
     """Rigid transforms ``(..., 4, 4)`` -> canonical unit dual quaternions ``(..., 8)``."""
-    if _numpy_twin(T):
-        return _from_numpy(np_geometry.matrix_to_dual_quat(_np(T)), T)
+    if on_numpy_twin(T):
+        return _from_numpy(np_geometry.matrix_to_dual_quat(to_numpy64(T)), T)
     return quat_translation_to_dual_quat(matrix_to_quat(T[..., :3, :3]), T[..., :3, 3])
 
 
 def quat_translation_to_dual_quat(qr: Tensor, t: Tensor) -> Tensor:
     """A unit rotation quaternion ``(..., 4)`` (``w >= 0``) and a translation ``(..., 3)``
     -> the dual quaternion ``(..., 8)`` of "rotate, then translate"."""
-    if _numpy_twin(qr, t):
-        q, tn = _np(qr), _np(t)
-        tq = np.concatenate([np.zeros(tn.shape[:-1] + (1,)), tn], axis=-1)
-        return _from_numpy(np.concatenate([q, 0.5 * np_geometry.quat_multiply(tq, q)], axis=-1), qr)
+    if on_numpy_twin(qr, t):
+        return _from_numpy(np_geometry.quat_translation_to_dual_quat(to_numpy64(qr), to_numpy64(t)), qr)
     tq = torch.cat([torch.zeros_like(t[..., :1]), t], dim=-1)
     return torch.cat([qr, 0.5 * quat_multiply(tq, qr)], dim=-1)
 
@@ -205,7 +205,7 @@ def dual_quat_translation(dq: Tensor) -> Tensor:
 
 def dual_quat_to_matrix(dq: Tensor) -> Tensor:
     """Dual quaternions ``(..., 8)`` -> rigid transforms ``(..., 4, 4)``; normalises first."""
-    if _numpy_twin(dq):
-        return _from_numpy(np_geometry.dual_quat_to_matrix(_np(dq)), dq)
+    if on_numpy_twin(dq):
+        return _from_numpy(np_geometry.dual_quat_to_matrix(to_numpy64(dq)), dq)
     dq = dual_quat_normalize(dq)
     return make_se3(quat_to_matrix(dq[..., :4]), dual_quat_translation(dq))
