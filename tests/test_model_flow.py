@@ -214,3 +214,28 @@ def test_simulated_labels_register_the_scans(tmp_path):
         return float(tree.query(G.transform_points(T_a, q))[0].mean())
 
     assert mean_nn(T) < 0.8 * mean_nn(np.eye(4)) and mean_nn(G.inverse(T)) > mean_nn(np.eye(4))
+
+
+def test_packed_flow_embedding_equals_the_padded_one(rng):
+    """Without autograd the flow MLP runs on the real candidates only: keypoints with a full
+    ball, a few hits (the rest padding) or none at all get the embedding, the soft match and
+    the validity of the padded computation that training runs."""
+    from eliot_lo.model.flow import FlowEmbedding
+
+    torch.manual_seed(0)
+    fe = FlowEmbedding(c=8, widths=[16, 16], k=8, radius=1.0).eval()
+    q = torch.from_numpy(rng.uniform(-3, 3, (2, 200, 3)).astype(np.float32))
+    p = q[:, :30] + torch.from_numpy(rng.normal(0, 0.3, (2, 30, 3)).astype(np.float32))
+    p[:, 20:] += 50.0  # no candidate within the radius: not valid
+    f, g = torch.randn(2, 30, 8), torch.randn(2, 200, 8)
+    with torch.no_grad():
+        e, q_hat, valid = fe(p, f, q, g)
+    with torch.enable_grad():
+        e_ref, q_hat_ref, valid_ref = fe(p, f, q, g)
+    _, mask = fe.candidates(p, q)
+    hits = mask.sum(-1)
+    assert (hits == 8).any() and ((hits > 0) & (hits < 8)).any() and (hits == 0).any()
+    assert torch.equal(valid, valid_ref) and torch.equal(valid, hits > 0)
+    torch.testing.assert_close(e, e_ref.detach(), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(q_hat, q_hat_ref.detach(), atol=1e-5, rtol=0)
+    assert torch.equal(e[~valid], torch.zeros_like(e[~valid])) and torch.equal(q_hat[~valid], p[~valid])

@@ -59,23 +59,36 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
 
 
+def _cross_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`cross` of ``(M, 3)`` arrays written into the ``(M, 3)`` view ``out``."""
+    np.subtract(a[:, 1] * b[:, 2], a[:, 2] * b[:, 1], out=out[:, 0])
+    np.subtract(a[:, 2] * b[:, 0], a[:, 0] * b[:, 2], out=out[:, 1])
+    np.subtract(a[:, 0] * b[:, 1], a[:, 1] * b[:, 0], out=out[:, 2])
+    return out
+
+
 def weighted_horn(src: np.ndarray, dst: np.ndarray, w: np.ndarray, eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """``(T (B, 4, 4), dq (B, 8))`` minimising ``sum_i w_i |R src_i + t - dst_i|^2`` by Horn's
     closed form (J. Opt. Soc. Am. A, 1987): the rotation quaternion is the eigenvector of the
     largest eigenvalue of the symmetric 4x4 matrix ``N`` of the weighted correlation; ``dq``
     is the dual quaternion of that quaternion (``w >= 0``) and ``t``."""
     src, dst, w = (np.asarray(a, dtype=np.float64) for a in (src, dst, w))
-    wn = (w / np.maximum(w.sum(axis=1, keepdims=True), eps))[..., None]  # B x M x 1
-    cs, cd = (wn * src).sum(axis=1), (wn * dst).sum(axis=1)  # B x 3
-    S = np.swapaxes((src - cs[:, None]) * wn, 1, 2) @ (dst - cd[:, None])  # S_ij = sum w a_i b_j
-    N = (S.reshape(-1, 9) @ HORN_MAP).reshape(-1, 4, 4)
-    q = np.linalg.eigh(N)[1][..., -1]  # (w, x, y, z) of the rotation src -> dst
-    q = np.where(q[:, :1] < 0, -q, q)
-    R = quat_to_matrix(q)
-    t = cd - (R @ cs[..., None])[..., 0]
-    T = np.tile(np.eye(4), (len(q), 1, 1))
-    T[:, :3, :3], T[:, :3, 3] = R, t
-    return T, quat_translation_to_dual_quat(q, t)
+    T = np.tile(np.eye(4), (len(src), 1, 1))
+    dq = np.empty((len(src), 8))
+    for b in range(len(src)):  # one problem at a time: a few dozen operations on 2-D arrays
+        wn = w[b] / max(w[b].sum(), eps)  # M
+        cs, cd = wn @ src[b], wn @ dst[b]  # 3
+        a = src[b] - cs
+        a *= wn[:, None]
+        S = a.T @ (dst[b] - cd)  # S_ij = sum w a_i b_j
+        q = np.linalg.eigh((S.reshape(9) @ HORN_MAP).reshape(4, 4))[1][:, -1]  # (w, x, y, z): src -> dst
+        if q[0] < 0:
+            q = -q
+        R = quat_to_matrix(q)
+        t = cd - R @ cs
+        T[b, :3, :3], T[b, :3, 3] = R, t
+        dq[b] = quat_translation_to_dual_quat(q, t)
+    return T, dq
 
 
 def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals: np.ndarray, w: np.ndarray,
@@ -90,28 +103,29 @@ def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals
     form from the weighted moments of ``y``, without a Jacobian per point.
     """
     T, src, dst, n, w = (np.asarray(a, dtype=np.float64) for a in (T, src, dst, normals, w))
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    y = src @ np.swapaxes(R, 1, 2) + t[:, None]  # B x M x 3
-    r = y - dst
-    wn = (w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12))[..., None]  # B x M x 1
-    J = np.concatenate([cross(y, n), n], axis=-1)  # B x M x 6: d(n.r)/d(omega, v)
-    Jw = np.swapaxes(J * wn, 1, 2)  # B x 6 x M
-    A = Jw @ J
-    g = (Jw @ (n * r).sum(-1, keepdims=True))[..., 0]  # B x 6
-    if point_weight > 0:
-        wy = (wn * y).sum(axis=1)  # B x 3
-        yy = np.swapaxes(wn * y, 1, 2) @ y  # B x 3 x 3
-        s2 = np.trace(yy, axis1=1, axis2=2)[:, None, None]
-        Sy = skew(wy)
-        top = np.concatenate([s2 * np.eye(3) - yy, Sy], axis=-1)
-        bottom = np.concatenate([-Sy, wn.sum(axis=1)[:, :, None] * np.eye(3)], axis=-1)
-        A = A + point_weight * np.concatenate([top, bottom], axis=-2)
-        g = g + point_weight * np.concatenate([(wn * cross(y, r)).sum(axis=1), (wn * r).sum(axis=1)], axis=-1)
-    A = A + 1e-9 * np.maximum(np.trace(A, axis1=1, axis2=2), 1e-12)[:, None, None] * np.eye(6)
-    xi = -np.linalg.solve(A, g[..., None])[..., 0]  # B x 6
-    Rd = axis_angle_to_matrix(xi[:, :3])
     out = T.copy()
-    out[:, :3, :3] = Rd @ R
-    out[:, :3, 3] = (Rd @ t[..., None])[..., 0] + xi[:, 3:]
+    eye3 = np.eye(3)
+    for b in range(len(T)):  # one problem at a time: a few dozen operations on 2-D arrays
+        R, t = T[b, :3, :3], T[b, :3, 3]
+        y = src[b] @ R.T + t  # M x 3
+        r = y - dst[b]
+        wn = w[b] / max(w[b].sum(), 1e-12)  # M
+        J = np.empty((len(y), 6))  # d(n.r)/d(omega, v)
+        _cross_into(J[:, :3], y, n[b])
+        J[:, 3:] = n[b]
+        Jw = (J * wn[:, None]).T  # 6 x M
+        A = Jw @ J
+        g = Jw @ (n[b] * r).sum(axis=1)  # 6
+        if point_weight > 0:
+            wy = wn @ y  # 3
+            yy = (y * wn[:, None]).T @ y  # 3 x 3
+            Sy = skew(wy)
+            P = np.block([[np.trace(yy) * eye3 - yy, Sy], [-Sy, wn.sum() * eye3]])
+            A = A + point_weight * P
+            g = g + point_weight * np.concatenate([wn @ _cross_into(np.empty_like(y), y, r), wn @ r])
+        A = A + 1e-9 * max(np.trace(A), 1e-12) * np.eye(6)
+        xi = -np.linalg.solve(A, g)  # 6
+        Rd = axis_angle_to_matrix(xi[:3])
+        out[b, :3, :3] = Rd @ R
+        out[b, :3, 3] = Rd @ t + xi[3:]
     return out
-

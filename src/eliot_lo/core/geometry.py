@@ -319,34 +319,22 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """Rotation matrices (``3x3`` or the block of ``4x4``) -> unit quaternions with ``w >= 0``.
 
     Shepperd's method: the largest of ``w, x, y, z`` is recovered from the diagonal first,
-    so the result is accurate for every angle including 180 degrees.
+    so the result is accurate for every angle including 180 degrees. The symmetric table
+    ``K`` below holds ``4 c q`` in its row for the component ``c``: the row of the largest
+    ``|c|`` (the largest diagonal entry, ``4 c^2``), normalised, is ``q``.
     """
     R = np.asarray(R, dtype=np.float64)[..., :3, :3]
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    # 4 * (component)^2 for w, x, y, z
-    cand = np.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22],
-        axis=-1,
-    )
-    best = np.argmax(cand, axis=-1)
-    s = np.sqrt(np.maximum(np.take_along_axis(cand, best[..., None], -1)[..., 0], 1e-300))  # 2*|c|
-    q = np.empty(R.shape[:-2] + (4,))
-    r21_m_r12 = R[..., 2, 1] - R[..., 1, 2]
-    r02_m_r20 = R[..., 0, 2] - R[..., 2, 0]
-    r10_m_r01 = R[..., 1, 0] - R[..., 0, 1]
-    r01_p_r10 = R[..., 0, 1] + R[..., 1, 0]
-    r02_p_r20 = R[..., 0, 2] + R[..., 2, 0]
-    r12_p_r21 = R[..., 1, 2] + R[..., 2, 1]
-    options = [
-        np.stack([s * 0.5, r21_m_r12 / (2 * s), r02_m_r20 / (2 * s), r10_m_r01 / (2 * s)], -1),
-        np.stack([r21_m_r12 / (2 * s), s * 0.5, r01_p_r10 / (2 * s), r02_p_r20 / (2 * s)], -1),
-        np.stack([r02_m_r20 / (2 * s), r01_p_r10 / (2 * s), s * 0.5, r12_p_r21 / (2 * s)], -1),
-        np.stack([r10_m_r01 / (2 * s), r02_p_r20 / (2 * s), r12_p_r21 / (2 * s), s * 0.5], -1),
-    ]
-    for i, opt in enumerate(options):
-        mask = best == i
-        q[mask] = opt[mask]
-    return quat_normalize(q)
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.moveaxis(R, (-2, -1), (0, 1))
+    a, b, c = m21 - m12, m02 - m20, m10 - m01
+    d, e, f = m01 + m10, m02 + m20, m12 + m21
+    K = np.stack([
+        1 + m00 + m11 + m22, a, b, c,
+        a, 1 + m00 - m11 - m22, d, e,
+        b, d, 1 - m00 + m11 - m22, f,
+        c, e, f, 1 - m00 - m11 + m22,
+    ], axis=-1).reshape(R.shape[:-2] + (4, 4))  # fmt: skip
+    best = np.argmax(np.diagonal(K, axis1=-2, axis2=-1), axis=-1)
+    return quat_normalize(np.take_along_axis(K, best[..., None, None], axis=-2)[..., 0, :])
 
 
 # --------------------------------------------------------------------------- dual quaternions

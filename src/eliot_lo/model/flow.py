@@ -188,20 +188,35 @@ class FlowEmbedding(nn.Module):
     ) -> tuple[Tensor, Tensor, Tensor]:
         """:meth:`_embed` without autograd, from the first layer's split parts (``gpx``:
         ``proj_g(g_j) + proj_x(q_j)`` per candidate point, ``fpx``: ``proj_f(f_i) -
-        proj_x(p_i)`` per keypoint; equal to :meth:`_embed`'s sum up to float rounding),
-        every layer in place on one ``[B, M, K, H]`` buffer at a time."""
+        proj_x(p_i)`` per keypoint; equal to :meth:`_embed`'s sum up to float rounding), on
+        the real candidates only, every layer in place on one ``[R, H]`` buffer.
+
+        The ball query pads a row with repeats of its first hit, and the model only needs
+        the real candidates (``mask``): the max pool of a row of repeats is that of its
+        hits, and the softmax leaves padding out. On the shipped drives 45-63 % of the main
+        pass's 32 slots and 15-26 % of the refine pass's 24 are hits, so the MLP runs on the
+        ``R`` real (keypoint, candidate) pairs, packed by keypoint, instead of ``B M K`` rows.
+        Every layer ends in a ReLU, so the max pool is a scatter-max into zeros: the pool of
+        a keypoint's hits, and 0 for a keypoint with none (as :meth:`_embed` zeroes it).
+        """
         B, M, K = idx.shape
-        x = gather_points(gpx, idx)  # B x M x K x H
-        x.add_(fpx[:, :, None, :]).relu_()
+        N, H = gpx.shape[1], gpx.shape[2]
+        pos = mask.reshape(-1).nonzero()[:, 0]  # R real candidates, by keypoint, then slot
+        row = pos // K  # their keypoint in [0, B M)
+        cand = idx.reshape(-1)[pos]
+        if B > 1:
+            cand = cand + (row // M) * N
+        x = gpx.reshape(B * N, H).index_select(0, cand)  # R x H
+        x.add_(fpx.reshape(B * M, H).index_select(0, row)).relu_()
         for layer in self.mlp:
             if isinstance(layer, nn.Linear):
-                x = torch.addmm(layer.bias, x.reshape(-1, layer.in_features), layer.weight.t())
-                x = x.view(B, M, K, layer.out_features).relu_()
+                x = torch.addmm(layer.bias, x, layer.weight.t()).relu_()
+        e = x.new_zeros(B * M, x.shape[1]).scatter_reduce_(0, row[:, None].expand_as(x), x, "amax")
+        x.add_(self.score_e(e).index_select(0, row)).relu_()
+        s = x.new_zeros(B * M * K).index_copy_(0, pos, x @ self.score.weight[0] + self.score.bias)
         valid = mask.any(dim=-1)  # B x M
-        e = torch.where(valid[..., None], x.amax(dim=2), 0.0)
-        x.add_(self.score_e(e)[:, :, None, :]).relu_()
-        s = (x.reshape(-1, x.shape[-1]) @ self.score.weight[0]).view(B, M, K) + self.score.bias
-        return e, self._soft_match(s, mask, valid, offset, p), valid
+        e = e.view(B, M, -1)
+        return e, self._soft_match(s.view(B, M, K), mask, valid, offset, p), valid
 
 
 def weighted_horn(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> Tensor:
