@@ -112,24 +112,54 @@ def test_ball_query_reference_matches_definition(rng):
     assert got[0, -1].tolist() == [0] * 8  # no hit -> index 0, as the CUDA op
 
 
+#: the CPU ball query's paths: the compiled scan (numba) and the k-d tree
+CPU_PATHS = ["jit", "kdtree"]
+
+
+def _cpu_path(monkeypatch, path: str) -> None:
+    """Make ``ball_query_multi`` take ``path`` on the CPU (skip where it is not available)."""
+    if path == "jit" and not S.kernels.enabled():
+        pytest.skip("needs numba (eliot-lo[fast])")
+    if path == "kdtree":
+        monkeypatch.setattr(S, "JIT_MAX_POINTS", -1)
+
+
+@pytest.mark.parametrize("path", CPU_PATHS)
 @pytest.mark.parametrize("n,m", [(5000, 128), (60, 60)])
-def test_ball_query_fast_paths_equal_reference(rng, n, m):
+def test_ball_query_fast_paths_equal_reference(rng, monkeypatch, path, n, m):
+    _cpu_path(monkeypatch, path)
     xyz = torch.from_numpy(rng.uniform(-4, 4, (2, n, 3)).astype(np.float32))
     centers = S.gather_points(xyz, S.fps_reference(xyz, m))
+    centers[1, :5] += 100.0  # no hit: index 0
     radii, ks = [0.5, 1.0, 2.0], [8, 32, 128]
     ref = [S.ball_query_reference(xyz, centers, r, k) for r, k in zip(radii, ks)]
-    kdtree = S.ball_query_multi(xyz, centers, radii, ks, backend="auto")
+    fast = S.ball_query_multi(xyz, centers, radii, ks, backend="auto")
     chunked = S._ball_query_chunked(xyz, centers, radii, ks, chunk=16)
-    for a, b, c in zip(ref, kdtree, chunked):
+    for a, b, c in zip(ref, fast, chunked):
         assert torch.equal(a, b)
         assert torch.equal(a, c)
+    assert (ref[0][1, :5] == 0).all()
 
 
+def test_ball_query_takes_the_compiled_path_within_its_size(monkeypatch):
+    """The compiled scan serves clouds of up to JIT_MAX_POINTS points, the k-d tree larger ones."""
+    if not S.kernels.enabled():
+        pytest.skip("needs numba (eliot-lo[fast])")
+    calls = []
+    monkeypatch.setattr(S, "_ball_query_kdtree", lambda *a: calls.append("kdtree") or [])
+    monkeypatch.setattr(S, "_ball_query_jit", lambda *a: calls.append("jit") or [])
+    for n in (S.JIT_MAX_POINTS, S.JIT_MAX_POINTS + 1):
+        S.ball_query_multi(torch.zeros(1, n, 3), torch.zeros(1, 4, 3), [1.0], [4])
+    assert calls == ["jit", "kdtree"]
+
+
+@pytest.mark.parametrize("path", CPU_PATHS)
 @pytest.mark.parametrize("scale", [1.0, 80.0, 1000.0])
 @pytest.mark.parametrize("radius", [0.05, 0.75, 3.0])
-def test_ball_query_on_the_radius_equals_reference(rng, scale, radius):
+def test_ball_query_on_the_radius_equals_reference(rng, monkeypatch, path, scale, radius):
     """Points on the sphere of the radius (and one float step inside or outside), far from
-    the origin: the k-d tree path decides them by the reference's float32 test."""
+    the origin: both CPU paths decide them by the reference's float32 test."""
+    _cpu_path(monkeypatch, path)
     ctr = rng.uniform(-0.5, 0.5, (1, 100, 3)).astype(np.float32) * scale
     d = rng.normal(size=(1, 100, 3))
     d /= np.linalg.norm(d, axis=-1, keepdims=True)

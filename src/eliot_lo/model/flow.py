@@ -47,6 +47,7 @@ import torch
 from torch import Tensor, nn
 
 from eliot_lo.core import fit as np_fit
+from eliot_lo.model import kernels
 from eliot_lo.model.geometry_torch import (
     matrix_to_dual_quat, on_numpy_twin, quat_to_matrix, quat_translation_to_dual_quat, to_numpy64,
 )  # fmt: skip
@@ -69,11 +70,12 @@ __all__ = [
 ]
 
 
-#: keypoints a :class:`FlowEmbedding` processes at a time in inference: 256 x 32 candidates
-#: x 64 channels of fp32 are 2 MiB a tensor. Of 32-1024, 256 was the fastest for 1024
-#: keypoints alone on a 2-core AVX2 EPYC (1 and 2 threads); within a whole streamed frame
-#: 64-1024 were alike there
-CHUNK = 256
+#: keypoints a :class:`FlowEmbedding` processes at a time in inference. The MLP runs on the
+#: real candidates only (about 20 a keypoint in the main pass, 6 in the refine pass: a few
+#: MiB for 1024 keypoints), so one chunk holds a streamed pair's keypoints, and each of the
+#: pass's two dozen operations runs once: 1024 was 1.2-1.4x faster than 256 over the three
+#: passes on a 2-core AVX2 EPYC. Chunks bound the memory of batched inference
+CHUNK = 1024
 
 
 class FlowEmbedding(nn.Module):
@@ -129,11 +131,8 @@ class FlowEmbedding(nn.Module):
         puts them); ``q_hat`` and the offsets are relative to it.
 
         Without autograd (inference, :meth:`_embed_inference`) the keypoints are processed
-        in chunks of :attr:`chunk` rows: every keypoint's embedding depends on its own
-        candidates only, so the chunks give the result of one pass, and the
-        ``[chunk, K, H]`` intermediates stay in the CPU's cache instead of streaming a
-        ``[M, K, H]`` tensor through memory per layer (2-3x faster on the pair stage's
-        largest tensors).
+        in chunks of :attr:`chunk` rows (:data:`CHUNK`): every keypoint's embedding depends
+        on its own candidates only, so the chunks give the result of one pass.
         """
         idx, mask, offset = self._candidates(p, q_points)
         gp = self.proj_g(g)  # B x N x H: projected once per candidate point
@@ -243,9 +242,11 @@ def skew(v: Tensor) -> Tensor:
 def horn_fit(src: Tensor, dst: Tensor, w: Tensor, eps: float = 1e-9) -> tuple[Tensor, Tensor]:
     """:func:`weighted_horn` -> ``(T [B, 4, 4], dq [B, 8])``, the dual quaternion from the
     fit's own rotation quaternion (no conversion back from ``R``). Without autograd on the
-    CPU: its numpy twin, :func:`eliot_lo.core.fit.weighted_horn`."""
+    CPU: its numpy twin, :func:`eliot_lo.core.fit.weighted_horn`, compiled where
+    :func:`eliot_lo.model.kernels.enabled`."""
     if on_numpy_twin(src, dst, w):
-        T, dq = np_fit.weighted_horn(to_numpy64(src), to_numpy64(dst), to_numpy64(w), eps)
+        twin = kernels.weighted_horn if kernels.enabled() else np_fit.weighted_horn
+        T, dq = twin(to_numpy64(src), to_numpy64(dst), to_numpy64(w), eps)
         return torch.from_numpy(T), torch.from_numpy(dq)
     src, dst, w = src.double(), dst.double(), w.double()
     wn = (w / w.sum(dim=1, keepdim=True).clamp_min(eps))[..., None]  # B x M x 1
@@ -458,12 +459,13 @@ def point_to_plane_step(
     ``r_i = T src_i - dst_i`` (all float64; ``T [B, 4, 4]``, ``src`` / ``dst`` / ``normals``
     ``[B, M, 3]``, ``w [B, M]``), with a left update ``T <- exp(xi) T``: ``R <- exp(omega) R``,
     ``t <- exp(omega) t + v`` for ``xi = (omega, v)``. The formulas of its numpy twin,
-    :func:`eliot_lo.core.fit.point_to_plane_step`, which it calls without autograd on the CPU.
+    :func:`eliot_lo.core.fit.point_to_plane_step`, which it calls without autograd on the CPU
+    (compiled where :func:`eliot_lo.model.kernels.enabled`).
     """
     if on_numpy_twin(T, src, dst, normals, w):
         arrays = (to_numpy64(a) for a in (T, src, dst, normals, w))
-        out = np_fit.point_to_plane_step(*arrays, point_weight)
-        return torch.from_numpy(out)
+        twin = kernels.point_to_plane_step if kernels.enabled() else np_fit.point_to_plane_step
+        return torch.from_numpy(twin(*arrays, point_weight))
     R, t = T[:, :3, :3], T[:, :3, 3]
     y = torch.baddbmm(t[:, None, :], src, R.transpose(1, 2))  # B x M x 3
     r = y - dst

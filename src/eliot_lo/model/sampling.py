@@ -29,8 +29,10 @@ Backends (``backend="auto"`` picks by device, ``"reference"`` forces the brute f
 
 * reference: all-pairs torch tensors (``fps_reference``, ``ball_query_reference``).
 * CPU: FPS by ``fpsample.fps_sampling`` (the vanilla algorithm in C++) run on the
-  *reversed* cloud from its last point (see below), ball query by a
-  ``scipy.spatial.cKDTree`` superset search re-filtered with the float32 expression.
+  *reversed* cloud from its last point (see below), ball query by a compiled scan of the
+  points in index order (:mod:`eliot_lo.model.kernels`, with numba; clouds of up to
+  :data:`JIT_MAX_POINTS`), else by a ``scipy.spatial.cKDTree`` superset search re-filtered
+  with the float32 expression.
 * GPU: FPS as the batched reference loop (one vector update per keypoint, ~10 small
   kernels each), ball query chunked over centres with ``topk`` on candidate indices. The
   distances use the difference form, not ``torch.cdist`` (whose ``|a|^2 + |b|^2 - 2ab``
@@ -55,6 +57,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 from torch import Tensor
+
+from eliot_lo.model import kernels
 
 __all__ = [
     "squared_distance",
@@ -242,6 +246,24 @@ def _ball_query_chunked(
     return [torch.cat(o, dim=1) for o in outs]
 
 
+#: the compiled scan (:mod:`eliot_lo.model.kernels`) serves CPU ball queries in clouds of up
+#: to this many points: it was faster than the k-d tree path at every size measured (1024-16384
+#: points, 1024 centres, radii 0.5-6 m; 1.3-2x at 0.5 m, 7-75x at 3-6 m;
+#: ``benchmarks/bench_kernels.py``), and its cost grows with the points times the centres
+JIT_MAX_POINTS = 16384
+
+
+def _ball_query_jit(xyz: Tensor, centers: Tensor, radii: Sequence[float], nsamples: Sequence[int]) -> list[Tensor]:
+    """The compiled first-hits scan (:func:`eliot_lo.model.kernels.ball_query_first`), per
+    scan of the batch and radius."""
+    pts_all = xyz.detach().numpy()
+    ctr_all = centers.detach().to(torch.float32).numpy()
+    return [
+        torch.from_numpy(np.stack([kernels.ball_query_first(p, c, r, k) for p, c in zip(pts_all, ctr_all)]))
+        for r, k in zip(radii, nsamples)
+    ]
+
+
 def _ball_query_kdtree(
     xyz: Tensor, centers: Tensor, radii: Sequence[float], nsamples: Sequence[int]
 ) -> list[Tensor]:
@@ -309,6 +331,8 @@ def ball_query_multi(
     if backend == "reference":
         return [ball_query_reference(xyz, centers, r, k) for r, k in zip(radii, nsamples)]
     if xyz.device.type == "cpu" and xyz.dtype == torch.float32:
+        if xyz.shape[1] <= JIT_MAX_POINTS and kernels.enabled():
+            return _ball_query_jit(xyz, centers, radii, nsamples)
         return _ball_query_kdtree(xyz, centers, radii, nsamples)
     if chunk is None:
         chunk = max(1, 2**26 // (4 * xyz.shape[0] * max(xyz.shape[1], 1)))

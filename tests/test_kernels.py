@@ -1,0 +1,83 @@
+"""The compiled CPU kernels (numba) against the numpy twins they stand in for."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from eliot_lo.core import fit
+from eliot_lo.core import geometry as G
+from eliot_lo.model import kernels
+
+needs_jit = pytest.mark.skipif(not kernels.enabled(), reason="needs numba (eliot-lo[fast])")
+
+
+def _problems(rng, angles):
+    """Two correspondence sets of 300 points each, moved by rotations of ``angles`` (rad)
+    about random axes and a translation, with noise and some zero weights."""
+    axes = rng.normal(size=(len(angles), 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    R = np.stack([G.axis_angle_to_matrix(a * ang) for a, ang in zip(axes, angles)])
+    src = rng.normal(0, 10, (len(angles), 300, 3))
+    dst = src @ np.swapaxes(R, 1, 2) + rng.normal(0, 2, (len(angles), 1, 3)) + rng.normal(0, 0.05, src.shape)
+    w = rng.uniform(0, 1, (len(angles), 300))
+    w[:, :40] = 0.0
+    n = rng.normal(size=src.shape)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    return src, dst, w, n
+
+
+@needs_jit
+@pytest.mark.parametrize("angles", [(0.02, 0.3), (3.0, 0.0)])
+def test_compiled_pose_fits_equal_the_numpy_twins(rng, angles):
+    src, dst, w, n = _problems(rng, angles)
+    T, dq = kernels.weighted_horn(src, dst, w)
+    T_np, dq_np = fit.weighted_horn(src, dst, w)
+    np.testing.assert_allclose(T, T_np, atol=1e-12)
+    np.testing.assert_allclose(dq, dq_np, atol=1e-12)
+    assert (dq[:, 0] >= 0).all()
+    # a step from off the fit's optimum (at it, the point-to-point gradient vanishes)
+    T_off = G.make_se3(G.axis_angle_to_matrix(np.array([0.01, -0.02, 0.03])), np.array([0.2, -0.1, 0.05])) @ T_np
+    for point_weight in (0.0, 0.05):
+        got = kernels.point_to_plane_step(T_off, src, dst, n, w, point_weight)
+        want = fit.point_to_plane_step(T_off, src, dst, n, w, point_weight)
+        np.testing.assert_allclose(got, want, atol=1e-12)
+        assert not np.allclose(want, T_off, atol=1e-4)  # a step that moves
+
+
+@needs_jit
+def test_compiled_ball_query_leaves_its_inputs_and_returns_int64(rng):
+    pts = rng.uniform(-2, 2, (500, 3)).astype(np.float32)
+    ctr = pts[:50].copy()
+    before = pts.copy()
+    got = kernels.ball_query_first(pts, ctr, 0.5, 16)
+    assert got.dtype == np.int64 and got.shape == (50, 16) and np.array_equal(pts, before)
+    assert (got[:, 0] <= np.arange(50)).all()  # a centre is a point: at worst its own index first
+
+
+def test_the_network_falls_back_to_the_numpy_twins(monkeypatch, rng):
+    """Without the kernels (no numba, or ELIOT_NO_JIT) the pose fits run on the numpy twins."""
+    from eliot_lo.model.flow import horn_fit, point_to_plane_step
+
+    monkeypatch.setattr(kernels, "enabled", lambda: False)
+    monkeypatch.setattr(kernels, "weighted_horn", None)
+    monkeypatch.setattr(kernels, "point_to_plane_step", None)
+    src, dst, w, n = _problems(rng, (0.1,))
+    with torch.no_grad():
+        T, _ = horn_fit(*(torch.from_numpy(a) for a in (src, dst, w)))
+        step = point_to_plane_step(T, *(torch.from_numpy(a) for a in (src, dst, n, w)), 0.05)
+    T_np, _ = fit.weighted_horn(src, dst, w)
+    np.testing.assert_array_equal(T.numpy(), T_np)
+    np.testing.assert_array_equal(step.numpy(), fit.point_to_plane_step(T_np, src, dst, n, w, 0.05))
+
+
+def test_eliot_no_jit_turns_the_kernels_off():
+    code = "from eliot_lo.model import kernels; print(kernels.enabled())"
+    env = dict(os.environ, ELIOT_NO_JIT="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
