@@ -3,8 +3,9 @@
 Two workloads, one thread (both paths are single-threaded), milliseconds per call (median of
 the rounds, each round both paths in turn over the same inputs):
 
-* ``pairs``: the ball queries of the shipped network's three correspondence passes, captured
-  from streaming ``--frames`` scans of a drive (per pair: the sum of its three queries).
+* ``pairs``: the ball queries of the shipped network's three correspondence passes (their
+  centres, Q's points, radius and ``k``, captured from streaming ``--frames`` scans of a
+  drive; per pair: the sum of its three queries).
 * ``sizes``: the first points of a prepared scan (``N`` of them, a random subset of the raw
   scan where ``N`` is larger than the budget) and 1024 of them as centres, per radius.
 
@@ -45,13 +46,13 @@ def captured_queries(data: Path, sequence: str, frames: int) -> list[list[tuple]
     net = EliotPredictor(EliotConfig(weights=shipped_weights()))
     seq = KittiSequence(data, sequence)
     pairs: list[list[tuple]] = []
-    original = flow.ball_query_multi
+    original = flow.FlowEmbedding.forward
 
-    def capture(xyz, centers, radii, nsamples, *a, **k):
-        pairs[-1].append((xyz[0].numpy().copy(), centers[0].numpy().copy(), list(radii), list(nsamples)))
-        return original(xyz, centers, radii, nsamples, *a, **k)
+    def capture(self, p, f, q_points, g):
+        pairs[-1].append((q_points[0].numpy().copy(), p[0].numpy().copy(), [self.radius], [self.k]))
+        return original(self, p, f, q_points, g)
 
-    flow.ball_query_multi = capture
+    flow.FlowEmbedding.forward = capture
     try:
         ref = None
         with torch.no_grad():
@@ -62,7 +63,7 @@ def captured_queries(data: Path, sequence: str, frames: int) -> list[list[tuple]
                     net.motion(ref, feat)
                 ref = feat
     finally:
-        flow.ball_query_multi = original
+        flow.FlowEmbedding.forward = original
     return pairs
 
 

@@ -81,3 +81,67 @@ def test_eliot_no_jit_turns_the_kernels_off():
     env = dict(os.environ, ELIOT_NO_JIT="1")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@needs_jit
+def test_compiled_normals_equal_the_torch_pca(rng, monkeypatch):
+    from eliot_lo.model.flow import local_normals
+
+    xyz = rng.normal(0, 5, (2, 600, 3))
+    xyz[:, :300, 2] = 0.01 * rng.normal(size=(2, 300))  # a noisy plane, then a blob
+    xyz = torch.from_numpy(xyz.astype(np.float32))
+    centers = xyz[:, ::10]
+    got = local_normals(xyz, centers)
+    monkeypatch.setattr(kernels, "enabled", lambda: False)
+    want = local_normals(xyz, centers)
+    cos = (got[..., :3].double() * want[..., :3].double()).sum(-1).abs()
+    assert (cos > 1 - 1e-6).all()  # the same normal up to its arbitrary sign
+    torch.testing.assert_close(got[..., 3], want[..., 3], atol=1e-6, rtol=0)
+    torch.testing.assert_close(got[..., :3].norm(dim=-1), torch.ones(2, 60), atol=1e-6, rtol=0)
+
+
+def _both_paths(monkeypatch, f):
+    """``f()`` with the compiled kernels, then with the array paths."""
+    fast = f()
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "enabled", lambda: False)
+        slow = f()
+    return fast, slow
+
+
+@needs_jit
+@pytest.mark.parametrize("cols", [3, 4])
+@pytest.mark.parametrize("crop", [(None, None), (None, 6.0), (2.0, 6.0)])
+def test_compiled_voxel_budget_equals_the_array_path(rng, monkeypatch, cols, crop):
+    from eliot_lo.model.preprocess import prepare_scan
+
+    pts = rng.uniform(-8, 8, (4000, cols)).astype(np.float32)
+    pts[:200] = pts[200:400]  # copies: a cube keeps its first point
+    pts[400:450, :3] = 0.0  # no-return markers
+    d = rng.normal(size=(100, 3))
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    for k, r in enumerate((2.0, 6.0)):  # on the crop's bounds, and one float step either side
+        for j, f in enumerate((1.0, 1.0 + 1e-7, 1.0 - 1e-7)):
+            rows = slice(500 + 300 * k + 100 * j, 600 + 300 * k + 100 * j)
+            pts[rows, :3] = (d * r * f).astype(np.float32)
+    pts = pts[rng.permutation(len(pts))]
+    for budget in (300, 20000):  # fewer cubes than the budget, and more
+        fast, slow = _both_paths(monkeypatch, lambda: prepare_scan(
+            pts, budget, min_range=crop[0], max_range=crop[1], finite=True, budget="voxel", voxel_size=0.5))
+        np.testing.assert_array_equal(fast, slow)
+
+
+@needs_jit
+def test_compiled_voxel_budget_keeps_the_empty_scan_errors(monkeypatch):
+    from eliot_lo.errors import EliotError
+    from eliot_lo.model.preprocess import prepare_scan
+
+    for pts, crop in ((np.zeros((50, 4), np.float32), (None, None)), (np.full((50, 4), 9.0, np.float32), (None, 5.0))):
+        messages = []
+        for enabled in (True, False):
+            with monkeypatch.context() as m:
+                m.setattr(kernels, "enabled", lambda e=enabled: e)
+                with pytest.raises(EliotError) as err:
+                    prepare_scan(pts, 10, max_range=crop[1], finite=True, budget="voxel")
+                messages.append(str(err.value))
+        assert messages[0] == messages[1]

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -51,7 +52,7 @@ from eliot_lo.model import kernels
 from eliot_lo.model.geometry_torch import (
     matrix_to_dual_quat, on_numpy_twin, quat_to_matrix, quat_translation_to_dual_quat, to_numpy64,
 )  # fmt: skip
-from eliot_lo.model.sampling import ball_query_multi, gather_points, knn_query, squared_norm
+from eliot_lo.model.sampling import JIT_MAX_POINTS, ball_query_multi, gather_points, knn_query, squared_norm
 
 __all__ = [
     "CHECK_MAX_NZ",
@@ -130,11 +131,14 @@ class FlowEmbedding(nn.Module):
         """``p``: where to look in Q's frame (P's keypoints, or where a first pose estimate
         puts them); ``q_hat`` and the offsets are relative to it.
 
-        Without autograd (inference, :meth:`_embed_inference`) the keypoints are processed
-        in chunks of :attr:`chunk` rows (:data:`CHUNK`): every keypoint's embedding depends
-        on its own candidates only, so the chunks give the result of one pass.
+        Without autograd the compiled kernels run it where they can (:meth:`_embed_compiled`),
+        else :meth:`_embed_inference` processes the keypoints in chunks of :attr:`chunk`
+        rows (:data:`CHUNK`): every keypoint's embedding depends on its own candidates only,
+        so the chunks give the result of one pass.
         """
-        idx, mask, offset = self._candidates(p, q_points)
+        compiled = not torch.is_grad_enabled() and self._compiled_path(p, q_points)
+        if not compiled:
+            idx, mask, offset = self._candidates(p, q_points)
         gp = self.proj_g(g)  # B x N x H: projected once per candidate point
         fp = self.proj_f(f)  # B x M x H
         if torch.is_grad_enabled():
@@ -146,6 +150,8 @@ class FlowEmbedding(nn.Module):
             wx = self.proj_x.weight.t().float()
             gp = gp.float() + q_points.float() @ wx
             fp = fp.float() - p.float() @ wx
+        if compiled:
+            return self._embed_compiled(p, fp, q_points, gp)
         M = p.shape[1]
         c = M if self.chunk <= 0 else self.chunk
         parts = [
@@ -154,6 +160,37 @@ class FlowEmbedding(nn.Module):
             for a in range(0, M, c)
         ]  # fmt: skip
         return parts[0] if len(parts) == 1 else tuple(torch.cat(t, dim=1) for t in zip(*parts))
+
+    def _compiled_path(self, p: Tensor, q_points: Tensor) -> bool:
+        """Whether inference takes :meth:`_embed_compiled`: the compiled kernels are there
+        (:func:`eliot_lo.model.kernels.enabled`), the tensors are float32 on the CPU, the
+        ball query is the default one and Q's points are within its compiled size."""
+        return (
+            self.backend == "auto" and p.device.type == "cpu" and q_points.dtype == torch.float32
+            and q_points.shape[1] <= JIT_MAX_POINTS and kernels.enabled()
+        )  # fmt: skip
+
+    def _embed_compiled(self, p: Tensor, fpx: Tensor, q_points: Tensor, gpx: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Inference by :func:`eliot_lo.model.kernels.flow_match`, one scan pair at a time:
+        the ball query, the gathers, the max pool and the soft match as compiled loops over
+        the packed hits, the MLP's further layers and ``score_e`` as torch matmuls (the
+        values of :meth:`_embed_inference` up to float rounding)."""
+        linears = [layer for layer in self.mlp if isinstance(layer, nn.Linear)]
+
+        def mlp(x):
+            h = torch.from_numpy(x)
+            for layer in linears:
+                h = torch.addmm(layer.bias, h, layer.weight.t()).relu_()
+            return h.float().numpy()
+
+        def score_e(e):
+            return self.score_e(torch.from_numpy(e)).float().numpy()
+
+        w, bias = self.score.weight[0].float().numpy(), float(self.score.bias)
+        outs = [kernels.flow_match(q.numpy(), c.float().numpy(), self.radius, self.k, gq.numpy(), fc.numpy(),
+                                   mlp, score_e, w, bias)
+                for q, c, gq, fc in zip(q_points, p, gpx, fpx)]  # fmt: skip
+        return tuple(torch.stack([torch.from_numpy(o[i]) for o in outs]) for i in range(3))
 
     def _embed(
         self, p: Tensor, fp: Tensor, idx: Tensor, mask: Tensor, offset: Tensor, gp: Tensor
@@ -442,8 +479,12 @@ def local_normals(xyz: Tensor, centers: Tensor, k: int = 16, neighbours: Tensor 
     ``xyz [B, N, 3]`` -> ``[B, M, 4]``: the unit normal (the smallest eigenvector, sign
     arbitrary) and the planarity ``(l2 - l1) / l3`` of the eigenvalues ``l1 <= l2 <= l3``
     (1 for a plane, 0 for a line or an isotropic blob). ``neighbours``: the centres'
-    nearest-first neighbour list ``[B, M, K >= k]`` when the caller has one."""
+    nearest-first neighbour list ``[B, M, K >= k]`` when the caller has one. On the CPU the
+    compiled kernel computes the same PCA where :func:`eliot_lo.model.kernels.enabled`."""
     idx = knn_query(xyz, centers, k) if neighbours is None else neighbours[..., :k]
+    if xyz.device.type == "cpu" and kernels.enabled():  # the same PCA as a compiled loop
+        out = [kernels.pca_normals(x.numpy(), i.numpy()) for x, i in zip(xyz, idx)]
+        return torch.from_numpy(np.stack(out)).to(xyz.dtype)
     nb = gather_points(xyz, idx).double()  # B x M x k x 3
     c = nb - nb.mean(dim=2, keepdim=True)
     cov = c.transpose(-1, -2) @ c / k

@@ -5,10 +5,14 @@ radius, not the nearest ones; :mod:`eliot_lo.model.sampling`) is a scan with an 
 per centre. Array code must find every hit and sort them (the k-d tree path: a superset
 search, a float32 re-test near the radius and a sort of all hits); a compiled loop computes
 the float32 distances of one centre to every point (a loop the compiler vectorises), then
-takes the first ``k`` below the radius and stops. For the shipped network's three
-correspondence passes (2560 centres in 1024 points, radii 6 / 3 / 1.5 m) that is
-1.8 ms a pair against 6.5 ms for the k-d tree path on a 2-core AVX2 EPYC
-(``benchmarks/bench_kernels.py``).
+takes the first ``k`` below the radius and stops: 2.5 ms a pair against 7.5 ms for the k-d
+tree path, for the shipped network's three correspondence passes (2560 centres in 1024
+points, radii 6 / 3 / 1.5 m) on a 2-core AVX2 EPYC (``benchmarks/bench_kernels.py``).
+The other kernels do what is a few dozen array operations of a few microseconds each in
+numpy or torch in one loop: the pose fits of the plane heads, the PCA normals of the
+keypoints, the gathers, max pool and soft match of a flow embedding on its packed hits
+(:func:`flow_match`) and the voxel budget's crop and first point per cube
+(:func:`voxel_first`).
 
 The kernels are compiled by numba (``eliot-lo[fast]``) on first use and cached on disk
 (numba's cache: next to this file, else the user's cache folder), so a process pays the
@@ -16,9 +20,12 @@ compilation once per machine and a load of about half a second after that. Witho
 (or with ``ELIOT_NO_JIT=1`` in the environment) :func:`enabled` is False and the callers
 keep their array paths, which the tests hold equal to these kernels.
 
-The distance is the float32 expression ``(dx*dx + dy*dy) + dz*dz`` of
+The ball query's distance is the float32 expression ``(dx*dx + dy*dy) + dz*dz`` of
 :func:`eliot_lo.model.sampling.squared_distance` in that order, without fused multiply-adds
-(numba compiles without fast-math), so the kernels return exactly the reference indices.
+(compiled without fast-math), so it returns exactly the reference indices, and the voxel
+budget's crop and cubes are those of the array path exactly. The flow embedding's scores and
+softmax sums may be reassociated (vectorised), as a BLAS dot product's are: they equal the
+torch path's up to float32 rounding.
 """
 
 from __future__ import annotations
@@ -29,7 +36,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["ball_query_first", "enabled", "point_to_plane_step", "weighted_horn"]
+__all__ = [
+    "ball_query_first", "enabled", "flow_match", "pca_normals", "point_to_plane_step", "voxel_first", "weighted_horn",
+]
 
 
 def enabled() -> bool:
@@ -38,14 +47,15 @@ def enabled() -> bool:
 
 
 @functools.cache
-def _compiled() -> dict[str, Callable] | None:
+def _compiled():
+    """The module of compiled kernels, or None (see :func:`enabled`)."""
     if os.environ.get("ELIOT_NO_JIT"):
         return None
     try:
         from eliot_lo.model import _jit_kernels
     except ImportError:
         return None
-    return {"ball_first": _jit_kernels.ball_first, "horn": _jit_kernels.horn, "plane_step": _jit_kernels.plane_step}
+    return _jit_kernels
 
 
 def ball_query_first(pts: np.ndarray, ctr: np.ndarray, radius: float, k: int) -> np.ndarray:
@@ -57,7 +67,12 @@ def ball_query_first(pts: np.ndarray, ctr: np.ndarray, radius: float, k: int) ->
     r2 = np.float32(radius) * np.float32(radius)
     pts = np.ascontiguousarray(pts, dtype=np.float32)
     ctr = np.ascontiguousarray(ctr, dtype=np.float32)
-    return _kernel("ball_first")(pts, ctr, r2, int(k))
+    counts, cand, _ = _kernel("ball_packed")(pts, ctr, r2, int(k))
+    if len(cand) == 0:
+        return np.zeros((len(ctr), int(k)), dtype=np.int64)
+    slot = np.arange(int(k))
+    pos = (np.cumsum(counts) - counts)[:, None] + np.where(slot < counts[:, None], slot, 0)
+    return np.where(counts[:, None] > 0, cand[np.minimum(pos, len(cand) - 1)], 0)
 
 
 def weighted_horn(src: np.ndarray, dst: np.ndarray, w: np.ndarray, eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
@@ -81,7 +96,56 @@ def _f64(*arrays: np.ndarray) -> list[np.ndarray]:
 
 
 def _kernel(name: str) -> Callable:
-    kernels = _compiled()
-    if kernels is None:
+    module = _compiled()
+    if module is None:
         raise RuntimeError("the compiled kernels are not available (numba missing or ELIOT_NO_JIT set)")
-    return kernels[name]
+    return getattr(module, name)
+
+
+def flow_match(pts: np.ndarray, ctr: np.ndarray, radius: float, k: int, gpx: np.ndarray, fpx: np.ndarray,
+               mlp: Callable[[np.ndarray], np.ndarray], score_e: Callable[[np.ndarray], np.ndarray],
+               w: np.ndarray, bias: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """A flow embedding's inference for one scan pair, the hits packed by centre
+    (:class:`eliot_lo.model.flow.FlowEmbedding` without autograd):
+
+    the ball query of centres ``ctr (M, 3)`` in Q's points ``pts (N, 3)`` (the first ``k``
+    hits in index order, no padding), the first layer ``relu(gpx[j] + fpx[i])`` of each
+    hit, ``mlp`` (the further layers, a callable on ``(R, H)`` float32), the max pool per
+    centre ``e``, the scores ``w . relu(h + score_e(e)_i) + bias`` and their softmax per
+    centre, and the soft match ``q_hat_i = ctr_i + sum a (q_j - ctr_i)`` -> ``(e (M, H),
+    q_hat (M, 3), valid (M,))`` float32 / bool; a centre without hits has ``e = 0``, ``q_hat =
+    ctr_i`` and is not valid."""
+    pts, ctr, gpx, fpx = (np.ascontiguousarray(a, dtype=np.float32) for a in (pts, ctr, gpx, fpx))
+    r2 = np.float32(radius) * np.float32(radius)
+    counts, cand, offs = _kernel("ball_packed")(pts, ctr, r2, int(k))
+    x = np.ascontiguousarray(mlp(_kernel("flow_first_layer")(gpx, fpx, cand, counts)), dtype=np.float32)
+    e = _kernel("segment_max")(x, counts)
+    se = np.ascontiguousarray(score_e(e), dtype=np.float32)
+    q_hat = _kernel("score_soft_match")(x, counts, se, np.ascontiguousarray(w, dtype=np.float32),
+                                        np.float32(bias), offs, ctr)  # fmt: skip
+    return e, q_hat, counts > 0
+
+
+def pca_normals(xyz: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Normals and planarity ``(M, 4)`` float64 of centres from their neighbours
+    ``xyz[idx]`` (``xyz (N, 3)``, ``idx (M, k)``), as
+    :func:`eliot_lo.model.flow.local_normals` computes them (the PCA in float64; a normal's
+    sign is arbitrary there too). Only where :func:`enabled`."""
+    return _kernel("pca_normals")(np.ascontiguousarray(xyz), np.ascontiguousarray(idx, dtype=np.int64))
+
+
+def voxel_first(xyz: np.ndarray, min_range: float | None, max_range: float | None,
+                voxel_size: float) -> tuple[np.ndarray, np.ndarray, int]:  # fmt: skip
+    """The range crop of :func:`eliot_lo.core.geometry.range_mask` (``squared=True``: the
+    float32 squared range against the squared bounds, bounds included), the origin test
+    and the first point of every cube of :func:`eliot_lo.model.preprocess.voxel_budget`,
+    in one pass over a finite scan ``xyz (N, 3)`` -> ``(rows, keys, n_in_range)``: the rows
+    of the kept first points in input order, their cube keys
+    (:func:`eliot_lo.core.geometry.voxel_keys`) and how many points the crop kept. Only
+    where :func:`enabled`."""
+    xyz = np.ascontiguousarray(xyz, dtype=np.float32)
+    lo2 = np.float32(0.0 if min_range is None else min_range * min_range)
+    hi2 = np.float32(0.0 if max_range is None else max_range * max_range)
+    rows, keys, n_in = _kernel("voxel_first")(xyz, lo2, hi2, min_range is not None, max_range is not None,
+                                              float(voxel_size))  # fmt: skip
+    return rows, keys, int(n_in)

@@ -24,6 +24,7 @@ import torch
 
 from eliot_lo.core.geometry import range_mask, voxel_keys
 from eliot_lo.errors import EliotError
+from eliot_lo.model import kernels
 
 __all__ = ["budget_options", "prepare_scan", "voxel_budget"]
 
@@ -89,6 +90,15 @@ def prepare_scan(
         # the row-wise test is slow on (N, 4); most scans are entirely finite
         keep = np.ones(len(arr), dtype=bool) if ok.all() else ok.all(axis=1)
     n_finite = int(keep.sum())
+    if budget == "voxel" and arr.dtype == np.float32 and n_finite == len(arr) and kernels.enabled():  # one pass
+        rows, key, n_in = kernels.voxel_first(arr[:, :3], min_range, max_range, voxel_size)
+        if n_in == 0:
+            raise EliotError(f"empty scan after preprocessing ({len(arr)} points in, none within the range crop)")
+        _check_voxel_size(voxel_size)
+        if len(rows) == 0:
+            raise EliotError(ALL_AT_ORIGIN)
+        out = _budget_rows(arr, rows, key, num_points)
+        return torch.from_numpy(out).to(device) if is_torch else out
     if min_range is not None or max_range is not None:
         keep &= range_mask(arr[:, :3].astype(np.float32, copy=False), min_range, max_range, squared=True)
     idx = np.flatnonzero(keep)
@@ -134,13 +144,12 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
     A ``(N, 3)`` input (no intensity: zeros) takes KISS-ICP's C++ voxel grid when the
     ``kiss_icp`` package is installed (~4x faster, the same points).
     """
-    if voxel_size <= 0:
-        raise EliotError(f"voxel_size must be > 0, got {voxel_size}")
+    _check_voxel_size(voxel_size)
     at_origin = np.einsum("ij,ij->i", points[:, :3], points[:, :3]) == 0  # flat, not row-wise
     if at_origin.any():  # (0, 0, 0): the no-return marker of organised clouds
         points = points[~at_origin]
         if len(points) == 0:
-            raise EliotError("empty scan after preprocessing (every point at the origin: no returns)")
+            raise EliotError(ALL_AT_ORIGIN)
     grid = _kiss_voxel_grid() if points.shape[1] == 3 else None
     if grid is not None:
         xyz = grid(np.ascontiguousarray(points, dtype=np.float64), float(voxel_size))
@@ -151,6 +160,24 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
         ks = keys[order]
         first = np.flatnonzero(np.concatenate([[True], ks[1:] != ks[:-1]]))
         rows, key = order[first], ks[first]  # the first point of each cube, and its key
+    if rows is None:
+        out = np.zeros((num_points, 4), dtype=np.float32)
+        out[:, :3] = xyz[_pick(key, num_points)]
+        return out
+    return _budget_rows(points, rows, key, num_points)
+
+
+ALL_AT_ORIGIN = "empty scan after preprocessing (every point at the origin: no returns)"
+
+
+def _check_voxel_size(voxel_size: float) -> None:
+    if voxel_size <= 0:
+        raise EliotError(f"voxel_size must be > 0, got {voxel_size}")
+
+
+def _pick(key: np.ndarray, num_points: int) -> np.ndarray:
+    """Which of the occupied cubes ``key`` fill the budget, in key order (see
+    :func:`voxel_budget`) -> ``(num_points,)`` positions into ``key``."""
     if len(key) > num_points:
         pick = np.argpartition(_mix64(key), num_points - 1)[:num_points]
     else:
@@ -158,11 +185,13 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
     pick = pick[np.argsort(key[pick])]
     if len(pick) < num_points:
         pick = pick[np.arange(num_points) % len(pick)]
+    return pick
+
+
+def _budget_rows(points: np.ndarray, rows: np.ndarray, key: np.ndarray, num_points: int) -> np.ndarray:
+    """The budget of the first points ``points[rows]`` of the cubes ``key`` -> ``(num_points, 4)``."""
     out = np.zeros((num_points, 4), dtype=np.float32)
-    if rows is None:
-        out[:, :3] = xyz[pick]
-    else:
-        out[:, : min(4, points.shape[1])] = points[rows[pick], :4]
+    out[:, : min(4, points.shape[1])] = points[rows[_pick(key, num_points)], :4]
     return out
 
 

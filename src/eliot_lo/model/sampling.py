@@ -248,7 +248,7 @@ def _ball_query_chunked(
 
 #: the compiled scan (:mod:`eliot_lo.model.kernels`) serves CPU ball queries in clouds of up
 #: to this many points: it was faster than the k-d tree path at every size measured (1024-16384
-#: points, 1024 centres, radii 0.5-6 m; 1.3-2x at 0.5 m, 7-75x at 3-6 m;
+#: points, 1024 centres, radii 0.5-6 m; 1.1-1.7x at 0.5-1 m, 4-70x at 3-6 m;
 #: ``benchmarks/bench_kernels.py``), and its cost grows with the points times the centres
 JIT_MAX_POINTS = 16384
 
