@@ -145,3 +145,22 @@ def test_compiled_voxel_budget_keeps_the_empty_scan_errors(monkeypatch):
                     prepare_scan(pts, 10, max_range=crop[1], finite=True, budget="voxel")
                 messages.append(str(err.value))
         assert messages[0] == messages[1]
+
+
+@needs_jit
+def test_warm_up_compiles_every_signature_a_stream_uses(rng):
+    """An estimator's warm-up loads each kernel for the argument types the network passes:
+    streaming frames afterwards adds no compiled signature (no loading in the first frame)."""
+    from eliot_lo.model import _jit_kernels
+    from eliot_lo.odometry.learned import EliotConfig, EliotPredictor, shipped_weights
+
+    net = EliotPredictor(EliotConfig(weights=shipped_weights()))  # warms up
+    names = [n for n in dir(_jit_kernels) if hasattr(getattr(_jit_kernels, n), "signatures")]
+    before = {n: len(getattr(_jit_kernels, n).signatures) for n in names}
+    assert before["flow_first_layer"] >= 1 and before["voxel_first"] >= 1
+    ground = np.c_[rng.uniform(-25, 25, (20000, 2)), np.full(20000, -1.7)]
+    walls = np.c_[rng.uniform(-25, 25, 6000), np.full(6000, 8.0), rng.uniform(-1.7, 3, 6000)]
+    scan = np.c_[np.r_[ground, walls], np.zeros(26000)].astype(np.float32)
+    feats = [net.encode([net.prepare(scan + np.array([0.3 * k, 0, 0, 0], np.float32))]) for k in range(2)]
+    net.motion(*feats)
+    assert {n: len(getattr(_jit_kernels, n).signatures) for n in names} == before

@@ -37,7 +37,8 @@ from collections.abc import Callable
 import numpy as np
 
 __all__ = [
-    "ball_query_first", "enabled", "flow_match", "pca_normals", "point_to_plane_step", "voxel_first", "weighted_horn",
+    "ball_query_first", "enabled", "flow_match", "pca_normals", "point_to_plane_step", "voxel_first", "warm_up",
+    "weighted_horn",
 ]
 
 
@@ -149,3 +150,25 @@ def voxel_first(xyz: np.ndarray, min_range: float | None, max_range: float | Non
     rows, keys, n_in = _kernel("voxel_first")(xyz, lo2, hi2, min_range is not None, max_range is not None,
                                               float(voxel_size))  # fmt: skip
     return rows, keys, int(n_in)
+
+
+@functools.cache
+def warm_up() -> bool:
+    """Load (or compile, the first time on a machine) every kernel with tiny inputs of the
+    types the network passes, once per process -> :func:`enabled`. An estimator calls it
+    when it is built, so its first frame does not pay numba's loading (about half a second,
+    or the compilation)."""
+    if not enabled():
+        return False
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-1, 1, (16, 3)).astype(np.float32)
+    ball_query_first(pts, pts[:4], 0.5, 4)
+    h = np.ones((16, 8), np.float32)
+    flow_match(pts, pts[:4], 0.5, 4, h, h[:4], lambda x: x, lambda e: e, np.ones(8, np.float32), 0.0)
+    src = rng.normal(size=(1, 16, 3))
+    w = np.ones((1, 16))
+    T, _ = weighted_horn(src, src, w)
+    point_to_plane_step(T, src, src, src, w, 0.05)
+    pca_normals(pts, np.tile(np.arange(4), (4, 1)))
+    voxel_first(pts, 0.1, 10.0, 0.3)
+    return True

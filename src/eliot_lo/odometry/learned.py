@@ -170,6 +170,10 @@ class EliotPredictor:
         self.device = self._device(cfg.device)
         self.model = with_keypoints(load_weights(path), cfg.keypoints, path)  # EliotError on a bad config
         self.model.to(self.device).eval()
+        if self.device.type == "cpu":
+            from eliot_lo.model import kernels
+
+            kernels.warm_up()  # numba's loading now, not in the first frame
         self.model_cfg = self.model.config  # the ModelConfig it was built from
         self.num_points = int(cfg.num_points or self.model_cfg.input.num_points)
         self.in_features = int(self.model_cfg.input.in_features)
