@@ -68,8 +68,12 @@ def test_flow_cached_sequential_path_equals_uncached(flow_model, rng):
 
 
 def test_chunked_inference_equals_one_pass(flow_model, rng, monkeypatch):
-    """Inference groups centres and flow keypoints a chunk at a time (for the cache):
-    the result must be exactly that of one pass over all of them."""
+    """Inference groups centres and flow keypoints a chunk at a time (for the cache; the
+    array paths, without the compiled kernels): the result must be exactly that of one pass
+    over all of them."""
+    from eliot_lo.model import kernels
+
+    monkeypatch.setattr(kernels, "enabled", lambda: False)
     p, q, _, _ = rigid_pairs(rng, 2, 512)
     model = flow_model.eval()
     flows = [m for m in model.modules() if type(m).__name__ == "FlowEmbedding"]
@@ -87,10 +91,17 @@ def test_chunked_inference_equals_one_pass(flow_model, rng, monkeypatch):
         assert torch.equal(one[key], chunked[key]), key
 
 
-def test_inference_equals_the_training_computation(flow_model, rng):
+@pytest.mark.parametrize("compiled", [True, False])
+def test_inference_equals_the_training_computation(flow_model, rng, monkeypatch, compiled):
     """Without autograd the flow embedding splits its first layer, the pose fits run on their
-    numpy twins and every layer works in place: the same pose as the differentiable path up
-    to float rounding."""
+    numpy twins (or the compiled kernels) and every layer works in place: the same pose as
+    the differentiable path up to float rounding."""
+    from eliot_lo.model import kernels
+
+    if compiled and not kernels.enabled():
+        pytest.skip("needs numba (eliot-lo[fast])")
+    if not compiled:
+        monkeypatch.setattr(kernels, "enabled", lambda: False)
     p, q, _, _ = rigid_pairs(rng, 2, 512)
     model = flow_model.eval()
     with torch.inference_mode():
@@ -216,11 +227,19 @@ def test_simulated_labels_register_the_scans(tmp_path):
     assert mean_nn(T) < 0.8 * mean_nn(np.eye(4)) and mean_nn(G.inverse(T)) > mean_nn(np.eye(4))
 
 
-def test_packed_flow_embedding_equals_the_padded_one(rng):
-    """Without autograd the flow MLP runs on the real candidates only: keypoints with a full
-    ball, a few hits (the rest padding) or none at all get the embedding, the soft match and
-    the validity of the padded computation that training runs."""
+@pytest.mark.parametrize("compiled", [True, False])
+def test_packed_flow_embedding_equals_the_padded_one(rng, monkeypatch, compiled):
+    """Without autograd the flow MLP runs on the real candidates only (compiled kernels, or
+    torch without them): keypoints with a full ball, a few hits (the rest padding) or none
+    at all get the embedding, the soft match and the validity of the padded computation
+    that training runs."""
+    from eliot_lo.model import kernels
     from eliot_lo.model.flow import FlowEmbedding
+
+    if compiled and not kernels.enabled():
+        pytest.skip("needs numba (eliot-lo[fast])")
+    if not compiled:
+        monkeypatch.setattr(kernels, "enabled", lambda: False)
 
     torch.manual_seed(0)
     fe = FlowEmbedding(c=8, widths=[16, 16], k=8, radius=1.0).eval()
