@@ -16,7 +16,7 @@ keypoints, the gathers, max pool and soft match of a flow embedding on its packe
 
 The kernels are compiled by numba (``eliot-lo[fast]``) on first use and cached on disk
 (numba's cache: next to this file, else the user's cache folder), so a process pays the
-compilation once per machine and a load of about half a second after that. Without numba
+compilation once per machine (some 20 s) and a load of about a second after that. Without numba
 (or with ``ELIOT_NO_JIT=1`` in the environment) :func:`enabled` is False and the callers
 keep their array paths, which the tests hold equal to these kernels.
 
@@ -156,7 +156,7 @@ def voxel_first(xyz: np.ndarray, min_range: float | None, max_range: float | Non
 def warm_up() -> bool:
     """Load (or compile, the first time on a machine) every kernel with tiny inputs of the
     types the network passes, once per process -> :func:`enabled`. An estimator calls it
-    when it is built, so its first frame does not pay numba's loading (about half a second,
+    when it is built, so its first frame does not pay numba's loading (about a second,
     or the compilation)."""
     if not enabled():
         return False
