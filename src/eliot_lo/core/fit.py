@@ -59,14 +59,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
 
 
-def _cross_into(out: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """:func:`cross` of ``(M, 3)`` arrays written into the ``(M, 3)`` view ``out``."""
-    np.subtract(a[:, 1] * b[:, 2], a[:, 2] * b[:, 1], out=out[:, 0])
-    np.subtract(a[:, 2] * b[:, 0], a[:, 0] * b[:, 2], out=out[:, 1])
-    np.subtract(a[:, 0] * b[:, 1], a[:, 1] * b[:, 0], out=out[:, 2])
-    return out
-
-
 def weighted_horn(src: np.ndarray, dst: np.ndarray, w: np.ndarray, eps: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """``(T (B, 4, 4), dq (B, 8))`` minimising ``sum_i w_i |R src_i + t - dst_i|^2`` by Horn's
     closed form (J. Opt. Soc. Am. A, 1987): the rotation quaternion is the eigenvector of the
@@ -110,9 +102,7 @@ def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals
         y = src[b] @ R.T + t  # M x 3
         r = y - dst[b]
         wn = w[b] / max(w[b].sum(), 1e-12)  # M
-        J = np.empty((len(y), 6))  # d(n.r)/d(omega, v)
-        _cross_into(J[:, :3], y, n[b])
-        J[:, 3:] = n[b]
+        J = np.concatenate([cross(y, n[b]), n[b]], axis=1)  # M x 6: d(n.r)/d(omega, v)
         Jw = (J * wn[:, None]).T  # 6 x M
         A = Jw @ J
         g = Jw @ (n[b] * r).sum(axis=1)  # 6
@@ -122,7 +112,7 @@ def point_to_plane_step(T: np.ndarray, src: np.ndarray, dst: np.ndarray, normals
             Sy = skew(wy)
             P = np.block([[np.trace(yy) * eye3 - yy, Sy], [-Sy, wn.sum() * eye3]])
             A = A + point_weight * P
-            g = g + point_weight * np.concatenate([wn @ _cross_into(np.empty_like(y), y, r), wn @ r])
+            g = g + point_weight * np.concatenate([wn @ cross(y, r), wn @ r])
         A = A + 1e-9 * max(np.trace(A), 1e-12) * np.eye(6)
         xi = -np.linalg.solve(A, g)  # 6
         Rd = axis_angle_to_matrix(xi[:3])

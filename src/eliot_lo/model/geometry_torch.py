@@ -110,36 +110,24 @@ def quat_to_matrix(q: Tensor) -> Tensor:
 def matrix_to_quat(R: Tensor) -> Tensor:
     """Rotation matrices (``3x3`` or the block of ``4x4``) -> unit quaternions, ``w >= 0``.
 
-    Shepperd's method as in the numpy core: the largest of ``|w|, |x|, |y|, |z|`` is
-    recovered from the diagonal first, so every angle (including 180 degrees) is accurate.
+    Shepperd's method as in the numpy core (:func:`eliot_lo.core.geometry.matrix_to_quat`,
+    the same table): the largest of ``|w|, |x|, |y|, |z|`` is recovered from the diagonal
+    first, so every angle (including 180 degrees) is accurate.
     """
     R = R[..., :3, :3]
     if on_numpy_twin(R):
         return _from_numpy(np_geometry.matrix_to_quat(to_numpy64(R)), R)
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    cand = torch.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22],
-        dim=-1,
-    )
-    best = cand.argmax(dim=-1, keepdim=True)
-    s = cand.gather(-1, best).squeeze(-1).clamp_min(1e-30).sqrt()  # 2 * |component|
-    r21_m_r12 = R[..., 2, 1] - R[..., 1, 2]
-    r02_m_r20 = R[..., 0, 2] - R[..., 2, 0]
-    r10_m_r01 = R[..., 1, 0] - R[..., 0, 1]
-    r01_p_r10 = R[..., 0, 1] + R[..., 1, 0]
-    r02_p_r20 = R[..., 0, 2] + R[..., 2, 0]
-    r12_p_r21 = R[..., 1, 2] + R[..., 2, 1]
-    h, d = 0.5 * s, 2 * s
-    options = torch.stack(
-        [
-            torch.stack([h, r21_m_r12 / d, r02_m_r20 / d, r10_m_r01 / d], -1),
-            torch.stack([r21_m_r12 / d, h, r01_p_r10 / d, r02_p_r20 / d], -1),
-            torch.stack([r02_m_r20 / d, r01_p_r10 / d, h, r12_p_r21 / d], -1),
-            torch.stack([r10_m_r01 / d, r02_p_r20 / d, r12_p_r21 / d, h], -1),
-        ],
-        dim=-2,
-    )  # (..., 4 options, 4)
-    q = options.gather(-2, best[..., None].expand(best.shape[:-1] + (1, 4))).squeeze(-2)
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (row.unbind(-1) for row in R.unbind(-2))
+    a, b, c = m21 - m12, m02 - m20, m10 - m01
+    d, e, f = m01 + m10, m02 + m20, m12 + m21
+    K = torch.stack([
+        1 + m00 + m11 + m22, a, b, c,
+        a, 1 + m00 - m11 - m22, d, e,
+        b, d, 1 - m00 + m11 - m22, f,
+        c, e, f, 1 - m00 - m11 + m22,
+    ], dim=-1).reshape(R.shape[:-2] + (4, 4))  # fmt: skip
+    best = K.diagonal(dim1=-2, dim2=-1).argmax(dim=-1)  # the row 4 c q of the largest |c|
+    q = K.gather(-2, best[..., None, None].expand(best.shape + (1, 4))).squeeze(-2)
     return quat_normalize(q)
 
 

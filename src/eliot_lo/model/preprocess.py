@@ -93,7 +93,7 @@ def prepare_scan(
     if budget == "voxel" and arr.dtype == np.float32 and n_finite == len(arr) and kernels.enabled():  # one pass
         rows, key, n_in = kernels.voxel_first(arr[:, :3], min_range, max_range, voxel_size)
         if n_in == 0:
-            raise EliotError(f"empty scan after preprocessing ({len(arr)} points in, none within the range crop)")
+            raise EliotError(_emptied(len(arr), n_finite))
         _check_voxel_size(voxel_size)
         if len(rows) == 0:
             raise EliotError(ALL_AT_ORIGIN)
@@ -103,8 +103,7 @@ def prepare_scan(
         keep &= range_mask(arr[:, :3].astype(np.float32, copy=False), min_range, max_range, squared=True)
     idx = np.flatnonzero(keep)
     if len(idx) == 0:
-        why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"
-        raise EliotError(f"empty scan after preprocessing ({len(arr)} points in, {why})")
+        raise EliotError(_emptied(len(arr), n_finite))
     if budget == "voxel":
         out = voxel_budget(arr[idx], num_points, voxel_size)
         return torch.from_numpy(out).to(device) if is_torch else out
@@ -168,6 +167,12 @@ def voxel_budget(points: np.ndarray, num_points: int, voxel_size: float) -> np.n
 
 
 ALL_AT_ORIGIN = "empty scan after preprocessing (every point at the origin: no returns)"
+
+
+def _emptied(n_in: int, n_finite: int) -> str:
+    """The message for a scan of ``n_in`` points that the finite filter and the crop emptied."""
+    why = "all are NaN/Inf" if n_finite == 0 else "none within the range crop"
+    return f"empty scan after preprocessing ({n_in} points in, {why})"
 
 
 def _check_voxel_size(voxel_size: float) -> None:
