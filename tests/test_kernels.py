@@ -164,3 +164,43 @@ def test_warm_up_compiles_every_signature_a_stream_uses(rng):
     feats = [net.encode([net.prepare(scan + np.array([0.3 * k, 0, 0, 0], np.float32))]) for k in range(2)]
     net.motion(*feats)
     assert {n: len(getattr(_jit_kernels, n).signatures) for n in names} == before
+
+
+def test_unusable_numba_falls_back_to_the_array_paths_with_a_warning(monkeypatch):
+    """numba present but unusable (its on-disk cache unwritable everywhere: a RuntimeError
+    when the module is imported), or a kernel that fails to compile: a warning, and the
+    array paths for the rest of the process."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def failing_import(name, globals=None, locals=None, fromlist=(), level=0):
+        if fromlist and "_jit_kernels" in fromlist:
+            raise RuntimeError("cannot cache function 'ball_packed': no locator available")
+        return real_import(name, globals, locals, fromlist, level)
+
+    kernels._compiled.cache_clear()
+    try:
+        with monkeypatch.context() as m:
+            m.setattr(builtins, "__import__", failing_import)
+            with pytest.warns(RuntimeWarning, match="no locator available.*array paths"):
+                assert not kernels.enabled()
+    finally:
+        kernels._compiled.cache_clear()
+    if not kernels.enabled():
+        return  # no numba here: the compile failure below cannot be staged
+
+    def broken(*a, **k):
+        raise RuntimeError("LLVM ERROR: out of memory")
+
+    kernels.warm_up.cache_clear()
+    try:
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "ball_query_first", broken)
+            with pytest.warns(RuntimeWarning, match="out of memory"):
+                assert kernels.warm_up() is False
+            assert not kernels.enabled()
+    finally:
+        kernels._failed.clear()
+        kernels.warm_up.cache_clear()
+    assert kernels.enabled()

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import functools
 import os
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -42,21 +43,36 @@ __all__ = [
 ]
 
 
+#: why the kernels failed in this process (:func:`warm_up`), once they did
+_failed: list[str] = []
+
+
 def enabled() -> bool:
-    """Whether the compiled kernels are used: numba importable and ``ELIOT_NO_JIT`` unset."""
-    return _compiled() is not None
+    """Whether the compiled kernels are used: numba importable and working, and
+    ``ELIOT_NO_JIT`` unset."""
+    return not _failed and _compiled() is not None
 
 
 @functools.cache
 def _compiled():
-    """The module of compiled kernels, or None (see :func:`enabled`)."""
+    """The module of compiled kernels, or None (see :func:`enabled`). numba present but
+    unusable (a cache it cannot write anywhere, a numpy it does not support) gives a
+    warning and the array paths, not an error: they compute the same."""
     if os.environ.get("ELIOT_NO_JIT"):
         return None
     try:
         from eliot_lo.model import _jit_kernels
     except ImportError:
         return None
+    except Exception as exc:  # noqa: BLE001 - numba raises RuntimeError and others at decoration
+        _warn(exc)
+        return None
     return _jit_kernels
+
+
+def _warn(exc: BaseException) -> None:
+    warnings.warn(f"eliot-lo: the numba kernels are not usable ({type(exc).__name__}: {exc}); "
+                  "the array paths run instead (same results, slower)", RuntimeWarning, stacklevel=3)  # fmt: skip
 
 
 def ball_query_first(pts: np.ndarray, ctr: np.ndarray, radius: float, k: int) -> np.ndarray:
@@ -157,9 +173,20 @@ def warm_up() -> bool:
     """Load (or compile, the first time on a machine) every kernel with tiny inputs of the
     types the network passes, once per process -> :func:`enabled`. An estimator calls it
     when it is built, so its first frame does not pay numba's loading (about a second,
-    or the compilation)."""
+    or the compilation). A kernel that fails to compile turns the kernels off for the
+    process, with a warning: the array paths compute the same."""
     if not enabled():
         return False
+    try:
+        _warm_up()
+    except Exception as exc:  # noqa: BLE001 - a compilation that fails (numba, LLVM): the array paths
+        _failed.append(str(exc))
+        _warn(exc)
+        return False
+    return True
+
+
+def _warm_up() -> None:
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, (16, 3)).astype(np.float32)
     ball_query_first(pts, pts[:4], 0.5, 4)
@@ -171,4 +198,3 @@ def warm_up() -> bool:
     point_to_plane_step(T, src, src, src, w, 0.05)
     pca_normals(pts, np.tile(np.arange(4), (4, 1)))
     voxel_first(pts, 0.1, 10.0, 0.3)
-    return True
